@@ -11,10 +11,12 @@ Shape legend (T: frames, Nn: all nodes of the rig, J: joints, Jb: joints written
 glTF (`export_glb`): the input file's meshes, skins, materials, textures, images and nodes are kept; the
 output has ONE new animation (first in the list), the input's own clips follow only with keep_clips=True.
 A node that is animated and stored as a `matrix` is rewritten as its decomposed TRS (glTF rule). All
-buffers with data become the GLB's single BIN buffer (external images are embedded as bufferViews);
-EXT_meshopt_compression fallback buffers (no data) are kept as such. When the input's clips are dropped,
-the accessors and bufferViews only they used are dropped too (their bytes would otherwise stay in the
-file), unless the file uses an extension whose references we do not know.
+bytes the output uses become the GLB's single BIN buffer (external images are embedded as bufferViews);
+EXT_meshopt_compression fallback buffers (no data) are kept as such. The output holds only what it uses:
+textures its materials name, images those textures name, accessors its meshes, skins and animations
+name, and the bufferViews and bytes behind them; the input's dropped clips, unreferenced data and
+extensions whose references we do not know (warned) are not copied (a model file is untrusted: an
+unused buffer or image must not travel into a file the user shares).
 
 Channels: every node in `nodes` gets a rotation channel, every node in `translate_nodes` a translation
 channel. A glTF reader uses a node's stored TRS for the properties no channel animates, while
@@ -152,37 +154,31 @@ def _mime_of(data: bytes, uri: str) -> str:
     return _MIME.get(Path(unquote(uri)).suffix.lower(), "application/octet-stream")
 
 
-def _merge_buffers(doc: Any, js: dict[str, Any], out: _Bin) -> None:
-    """One data buffer (index 0, the GLB BIN) + the meshopt fallback buffers; views and images remapped."""
+def _write_used_bytes(doc: Any, js: dict[str, Any], out: _Bin) -> None:
+    """The BIN (buffer 0) gets exactly the bytes the remaining bufferViews (and meshopt sources) refer to,
+    and the images that remain are embedded; EXT_meshopt fallback buffers (no data) are kept, remapped.
+    Nothing else of the input's buffers or files is read or copied."""
     buffers = js.get("buffers", [])
-    base: dict[int, int] = {}  # data buffer -> its offset in the BIN
     remap: dict[int, int] = {}  # fallback buffer -> its new index
     new_buffers: list[dict[str, Any]] = [{}]
     for i, buf in enumerate(buffers):
         if _is_fallback(buf):
             remap[i] = len(new_buffers)
-            new_buffers.append(copy.deepcopy(buf))
-        else:
-            length = int(buf.get("byteLength", len(doc.buffers[i])))
-            base[i] = out.add(bytes(doc.buffers[i][:length]))
+            new_buffers.append({k: copy.deepcopy(v) for k, v in buf.items() if k != "uri"})
 
-    def where(i: Any, field: str) -> tuple[int, int]:
-        if i in base:
-            return 0, base[i]
+    def move(ref: dict[str, Any], field: str) -> None:
+        i, off, n = ref.get("buffer"), int(ref.get("byteOffset", 0)), int(ref.get("byteLength", 0))
         if i in remap:
-            return remap[i], 0
-        raise doc.err(field, f"expected a buffer index (0..{len(buffers) - 1}), got {i!r}")
+            ref["buffer"] = remap[i]
+            return
+        ref["buffer"], ref["byteOffset"] = 0, out.add(doc.buffer_range(i, off, n, field))
 
     for vi, view in enumerate(js.get("bufferViews", [])):
-        b, off = where(view.get("buffer"), f"bufferViews[{vi}].buffer")
-        view["buffer"] = b
-        view["byteOffset"] = off + int(view.get("byteOffset", 0))
+        move(view, f"bufferViews[{vi}]")
         for key in _MESHOPT:
             ext = view.get("extensions", {}).get(key)
             if ext is not None:
-                b, off = where(ext.get("buffer"), f"bufferViews[{vi}].extensions.{key}.buffer")
-                ext["buffer"] = b
-                ext["byteOffset"] = off + int(ext.get("byteOffset", 0))
+                move(ext, f"bufferViews[{vi}].extensions.{key}")
     for ii, img in enumerate(js.get("images", [])):
         if "uri" in img and "bufferView" not in img:
             data = doc.image_bytes(ii)
@@ -191,8 +187,6 @@ def _merge_buffers(doc: Any, js: dict[str, Any], out: _Bin) -> None:
             img["mimeType"] = img.get("mimeType") or _mime_of(data, img["uri"])
             img["bufferView"] = len(views) - 1
             del img["uri"]
-    for nb in new_buffers[1:]:
-        nb.pop("uri", None)
     js["buffers"] = new_buffers  # byteLength of buffer 0 is set when the BIN is complete
 
 
@@ -237,51 +231,85 @@ def _view_refs(js: dict[str, Any]) -> Iterable[tuple[dict[str, Any], Any]]:
                 yield draco, "bufferView"
 
 
-def _prune(js: dict[str, Any], anim_accessors: set[int]) -> tuple[int, int]:
-    """Drop the accessors that only the (already removed) input animations used, then the bufferViews
-    that only those accessors used; remap every reference. Returns (accessors, bufferViews) dropped."""
-    accessors = js.get("accessors", [])
-    anim_views: set[Any] = set()
-    for i in anim_accessors:
-        if 0 <= i < len(accessors):
-            sparse = accessors[i].get("sparse", {})
-            anim_views |= {accessors[i].get("bufferView")} | {
-                sparse.get(k, {}).get("bufferView") for k in ("indices", "values")
-            }
-    used_acc = {c[k] for c, k in _accessor_refs(js, with_animations=True)}
-    keep_acc = [i for i in range(len(accessors)) if i in used_acc or i not in anim_accessors]
-    amap = {old: new for new, old in enumerate(keep_acc)}
-    for c, k in list(_accessor_refs(js, with_animations=True)):
-        c[k] = amap.get(c[k], c[k])
-    js["accessors"] = [accessors[i] for i in keep_acc]
-
-    views = js.get("bufferViews", [])
-    used_views = {c[k] for c, k in _view_refs(js)}
-    keep_views = [i for i in range(len(views)) if i in used_views or i not in anim_views]
-    vmap = {old: new for new, old in enumerate(keep_views)}
-    for c, k in list(_view_refs(js)):
-        c[k] = vmap.get(c[k], c[k])
-    js["bufferViews"] = [views[i] for i in keep_views]
-    if not js["accessors"]:
-        del js["accessors"]
-    if not js["bufferViews"]:
-        del js["bufferViews"]
-    return len(accessors) - len(keep_acc), len(views) - len(keep_views)
+def _texture_infos(obj: Any) -> Iterable[dict[str, Any]]:
+    """Every textureInfo (a dict with an integer `index`) inside a material, its extensions included."""
+    if isinstance(obj, dict):
+        if isinstance(obj.get("index"), int):
+            yield obj
+        for v in obj.values():
+            yield from _texture_infos(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _texture_infos(v)
 
 
-def _compact(js: dict[str, Any], data: bytes) -> _Bin:
-    """A new BIN holding only the bytes that bufferViews (and meshopt sources) in buffer 0 refer to."""
-    out = _Bin()
-    for view in js.get("bufferViews", []):
-        if view.get("buffer") == 0:
-            off, n = int(view.get("byteOffset", 0)), int(view["byteLength"])
-            view["byteOffset"] = out.add(data[off : off + n])
-        for key in _MESHOPT:
-            ext = view.get("extensions", {}).get(key)
-            if ext is not None and ext.get("buffer") == 0:
-                off, n = int(ext.get("byteOffset", 0)), int(ext["byteLength"])
-                ext["byteOffset"] = out.add(data[off : off + n])
-    return out
+def _image_refs(tex: dict[str, Any]) -> Iterable[tuple[dict[str, Any], str]]:
+    """(container, key) of every image reference of a texture (its source, KHR_texture_basisu, webp, avif)."""
+    if "source" in tex:
+        yield tex, "source"
+    for ext in tex.get("extensions", {}).values():
+        if isinstance(ext, dict) and "source" in ext:
+            yield ext, "source"
+
+
+def _keep_referenced(items: list[Any], refs: list[tuple[dict[str, Any], Any]]) -> list[Any]:
+    """The items some reference points at, in order; every reference remapped to the new indices."""
+    used = sorted({c[k] for c, k in refs if isinstance(c[k], int) and 0 <= c[k] < len(items)})
+    new = {old: i for i, old in enumerate(used)}
+    for c, k in refs:
+        c[k] = new.get(c[k], c[k])
+    return [items[i] for i in used]
+
+
+def _prune(js: dict[str, Any]) -> dict[str, int]:
+    """Keep only what the output uses: textures its materials name, images those textures name,
+    accessors its meshes, skins, nodes and animations name, bufferViews those accessors and images name.
+    Returns how many of each were dropped."""
+    dropped: dict[str, int] = {}
+    for key, refs in (
+        ("textures", lambda: [(ti, "index") for m in js.get("materials", []) for ti in _texture_infos(m)]),
+        ("images", lambda: [r for t in js.get("textures", []) for r in _image_refs(t)]),
+        ("accessors", lambda: list(_accessor_refs(js, with_animations=True))),
+        ("bufferViews", lambda: list(_view_refs(js))),
+    ):
+        items = js.get(key, [])
+        kept = _keep_referenced(items, refs())
+        dropped[key] = len(items) - len(kept)
+        if kept:
+            js[key] = kept
+        else:
+            js.pop(key, None)
+    return dropped
+
+
+def _strip_unknown_extensions(js: dict[str, Any], path: Path) -> None:
+    """Extensions whose references we do not know could point at data the pruning would drop or keep
+    blindly: they are removed from the output, with a warning naming them."""
+    unknown = sorted(
+        e for e in js.get("extensionsUsed", []) if e not in _KNOWN_EXTENSIONS and not e.startswith("KHR_materials_")
+    )
+    if not unknown:
+        return
+
+    def strip(obj: Any) -> None:
+        if isinstance(obj, dict):
+            ext = obj.get("extensions")
+            if isinstance(ext, dict):
+                for e in unknown:
+                    ext.pop(e, None)
+                if not ext:
+                    del obj["extensions"]
+            for v in obj.values():
+                strip(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                strip(v)
+
+    strip(js)
+    js["extensionsUsed"] = [e for e in js["extensionsUsed"] if e not in unknown]
+    if not js["extensionsUsed"]:
+        del js["extensionsUsed"]
+    warn(path, "extensionsUsed", f"dropped extensions the export does not know from the output: {', '.join(unknown)}")
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
@@ -376,20 +404,18 @@ def export_glb(
 
     # --- animations: the input's go (or follow the new one)
     old_anims = js.pop("animations", [])
-    anim_acc = {sm[k] for a in old_anims for sm in a.get("samplers", []) for k in ("input", "output") if k in sm}
     for a in old_anims if keep_clips else []:
         for ch in a.get("channels", []):
             animated.add(ch.get("target", {}).get("node"))
 
-    # --- buffers
+    # --- buffers: only what the output uses is read and written (a model file is untrusted)
+    if keep_clips:
+        js["animations"] = old_anims
+    _strip_unknown_extensions(js, out_path)
+    pruned = _prune(js)
+    js.pop("animations", None)
     binary = _Bin()
-    _merge_buffers(doc, js, binary)
-    used_ext = set(js.get("extensionsUsed", []))
-    pruned = (0, 0)
-    known = all(e in _KNOWN_EXTENSIONS or e.startswith("KHR_materials_") for e in used_ext)
-    if not keep_clips and old_anims and known:
-        pruned = _prune(js, {i for i in anim_acc if isinstance(i, int)})
-        binary = _compact(js, bytes(binary.data))
+    _write_used_bytes(doc, js, binary)
 
     # --- nodes: animated ones must not use `matrix`
     for n in sorted(i for i in animated if isinstance(i, int) and 0 <= i < len(js.get("nodes", []))):
@@ -433,7 +459,8 @@ def export_glb(
         "rotation": sum(p == "rotation" for _, p in channels),
         "translation": sum(p == "translation" for _, p in channels),
         "auto_translation": auto_t, "scale": scale_nodes, "kept_clips": len(old_anims) if keep_clips else 0,
-        "pruned_accessors": pruned[0], "pruned_buffer_views": pruned[1], "bytes": out_path.stat().st_size,
+        "pruned_accessors": pruned["accessors"], "pruned_buffer_views": pruned["bufferViews"],
+        "pruned_images": pruned["images"], "bytes": out_path.stat().st_size,
     }  # fmt: skip
 
 

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import numpy as np
 
@@ -101,6 +103,17 @@ class GltfDocument:
             data = buf[off : off + length]
         self._views[index] = data
         return data
+
+    def buffer_range(self, index: Any, offset: int, length: int, where: str) -> bytes:
+        """`length` bytes of buffer `index` from `offset`, checked against the buffer's size."""
+        buf = self._buffer(index, f"{where}.buffer")
+        if offset < 0 or length < 0 or offset + length > len(buf):
+            raise self.err(
+                where,
+                f"expected byteOffset+byteLength <= {len(buf)} (buffer size), got {offset}+{length}"
+                " (truncated or corrupted file)",
+            )
+        return bytes(buf[offset : offset + length])
 
     def _buffer(self, index: Any, where: str) -> bytes:
         if not isinstance(index, int) or not 0 <= index < len(self.buffers):
@@ -267,18 +280,53 @@ def _dequantize(arr: np.ndarray) -> np.ndarray:
     return arr.astype(np.float32) / info.max
 
 
-def _read_uri(path: Path, uri: str, where: str) -> bytes:
-    if uri.startswith("data:"):
+_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:")
+
+
+def resolve_uri(path: Path, uri: Any, where: str) -> Path:
+    """The file an external (non-data) `uri` of the glTF at `path` names, refused unless it resolves,
+    after percent-decoding and symlinks, to a regular file inside the folder the glTF itself lies in.
+
+    A model file is untrusted: `../x`, absolute paths, `file://`, other schemes, `%2e%2e`, NUL bytes and
+    links out of the folder would otherwise let it read (and the export copy) any file the user can read."""
+    if not isinstance(uri, str) or not uri:
+        raise AnimaSparkError(path, where, f"expected a relative file uri or a data: uri, got {uri!r}")
+    rel = unquote(uri)
+    if "\0" in rel:
+        raise AnimaSparkError(path, where, f"expected a file uri without NUL bytes, got {uri!r}")
+    if _SCHEME.match(rel):
+        raise AnimaSparkError(
+            path, where, f"expected a relative file uri inside the model's folder or a data: uri, got {uri!r}"
+        )
+    if rel.startswith(("/", "\\")) or Path(rel).is_absolute():
+        raise AnimaSparkError(path, where, f"expected a relative file uri inside the model's folder, got {uri!r}")
+    root = path.resolve().parent
+    try:
+        target = (root / rel).resolve()
+    except (OSError, RuntimeError, ValueError) as e:  # symlink loops, names too long
+        raise AnimaSparkError(path, where, f"expected a readable file uri, got {uri!r} ({e})") from e
+    if not target.is_relative_to(root):
+        raise AnimaSparkError(
+            path, where, f"expected a file inside the model's folder {root}, uri {uri!r} resolves outside it"
+        )
+    if not target.exists():
+        raise AnimaSparkError(path, where, f"expected an external file next to the glTF, {target} does not exist")
+    if not target.is_file():
+        raise AnimaSparkError(path, where, f"expected a regular file, {target} is not one (uri {uri!r})")
+    return target
+
+
+def _read_uri(path: Path, uri: Any, where: str) -> bytes:
+    if isinstance(uri, str) and uri.startswith("data:"):
         try:
             return base64.b64decode(uri.split(",", 1)[1])
         except Exception as e:
             raise AnimaSparkError(path, where, f"expected a base64 data URI ({e})") from e
-    from urllib.parse import unquote
-
-    target = (path.parent / unquote(uri)).resolve()
-    if not target.is_file():
-        raise AnimaSparkError(path, where, f"expected an external file next to the glTF, {target} does not exist")
-    return target.read_bytes()
+    target = resolve_uri(path, uri, where)
+    try:
+        return target.read_bytes()
+    except OSError as e:
+        raise AnimaSparkError(path, where, f"expected a readable file, could not read {target} ({e.strerror})") from e
 
 
 def load_document(path: str | Path) -> GltfDocument:
