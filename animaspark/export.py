@@ -16,7 +16,11 @@ EXT_meshopt_compression fallback buffers (no data) are kept as such. The output 
 textures its materials name, images those textures name, accessors its meshes, skins and animations
 name, and the bufferViews and bytes behind them; the input's dropped clips, unreferenced data and
 extensions whose references we do not know (warned) are not copied (a model file is untrusted: an
-unused buffer or image must not travel into a file the user shares).
+unused buffer or image must not travel into a file the user shares). What the loader repaired is written
+repaired: weights it normalised or rebound and normals it recomputed (`GltfDocument.overrides`) replace
+the file's accessors, texture references whose image is missing, dangling or undecodable are dropped
+(the model renders untextured, as it did in the run), and clips the loader dropped are not kept. A RigNet
+rig exports through its `rignet_document` (mesh, skin from the rig's weights, joints).
 
 Channels: every node in `nodes` gets a rotation channel, every node in `translate_nodes` a translation
 channel. A glTF reader uses a node's stored TRS for the properties no channel animates, while
@@ -312,6 +316,49 @@ def _strip_unknown_extensions(js: dict[str, Any], path: Path) -> None:
     warn(path, "extensionsUsed", f"dropped extensions the export does not know from the output: {', '.join(unknown)}")
 
 
+def _take_overrides(doc: Any, js: dict[str, Any]) -> list[tuple[dict[str, Any], str, np.ndarray, int, str]]:
+    """The repaired attributes of doc.overrides, detached from their primitives in `js` (so the file's
+    accessors are pruned): [(primitive, attribute, values, componentType, type)], written after the BIN."""
+    pending = []
+    for (mi, pi, what), value in doc.overrides.items():
+        prim = js["meshes"][mi]["primitives"][pi]
+        if what == "skin":
+            jl, wl = value
+            items = []
+            for k in range(jl.shape[1] // 4):
+                items.append((f"JOINTS_{k}", jl[:, 4 * k : 4 * k + 4].astype("<u2"), 5123))
+                items.append((f"WEIGHTS_{k}", wl[:, 4 * k : 4 * k + 4].astype("<f4"), FLOAT))
+        else:
+            items = [(what, np.asarray(value, "<f4"), FLOAT)]
+        draco = prim.get("extensions", {}).get("KHR_draco_mesh_compression", {}).get("attributes", {})
+        for name, arr, ctype in items:
+            prim["attributes"].pop(name, None)
+            draco.pop(name, None)  # now a plain accessor beside the compressed stream
+            pending.append((prim, name, arr, ctype, f"VEC{arr.shape[1]}"))
+    return pending
+
+
+def _drop_broken_textures(doc: Any, js: dict[str, Any], out_path: Path) -> None:
+    """Texture references (in materials) whose texture is dangling or whose image is missing or
+    undecodable are removed: the output renders untextured, as the run did, and stays valid."""
+    dropped = 0
+
+    def strip(obj: Any) -> None:
+        nonlocal dropped
+        items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else []
+        for k, v in list(items):
+            if isinstance(v, dict) and isinstance(v.get("index"), int) and doc.texture_problem(v["index"]):
+                del obj[k]
+                dropped += 1
+            else:
+                strip(v)
+
+    for mat in js.get("materials", []):
+        strip(mat)
+    if dropped:
+        warn(out_path, "materials", f"dropped {dropped} texture references whose image is missing or broken")
+
+
 def _continuous(q: np.ndarray) -> np.ndarray:
     """(T, 4) unit quaternions with the sign of each key chosen nearest the previous one."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -348,7 +395,7 @@ def export_glb(
     out_path = Path(out_path)
     local, fps = _check_local(rig, local, fps, out_path)
     if rig.doc is None:
-        raise AnimaSparkError(rig.path, None, "expected a rig loaded from glTF (.glb/.gltf) to export as GLB")
+        raise AnimaSparkError(rig.path, None, "expected a rig loaded with load_rig (glTF or RigNet) to export as GLB")
     if not isinstance(name, str) or not name:
         raise AnimaSparkError(out_path, "name", f"expected a non-empty animation name, got {name!r}")
     nn = len(rig.node_names)
@@ -403,7 +450,7 @@ def export_glb(
         )
 
     # --- animations: the input's go (or follow the new one)
-    old_anims = js.pop("animations", [])
+    old_anims = [a for i, a in enumerate(js.pop("animations", [])) if i not in rig.dropped_clips]
     for a in old_anims if keep_clips else []:
         for ch in a.get("channels", []):
             animated.add(ch.get("target", {}).get("node"))
@@ -412,6 +459,8 @@ def export_glb(
     if keep_clips:
         js["animations"] = old_anims
     _strip_unknown_extensions(js, out_path)
+    repaired = _take_overrides(doc, js)
+    _drop_broken_textures(doc, js, out_path)
     pruned = _prune(js)
     js.pop("animations", None)
     binary = _Bin()
@@ -429,15 +478,18 @@ def export_glb(
     accessors = js.setdefault("accessors", [])
     views = js.setdefault("bufferViews", [])
 
-    def add_accessor(arr: np.ndarray, atype: str, minmax: bool = False) -> int:
-        a32 = np.ascontiguousarray(arr, dtype="<f4")
-        views.append({"buffer": 0, "byteOffset": binary.add(a32.tobytes()), "byteLength": a32.nbytes})
-        acc: dict[str, Any] = {"bufferView": len(views) - 1, "componentType": FLOAT, "count": len(a32), "type": atype}
+    def add_accessor(arr: np.ndarray, atype: str, minmax: bool = False, ctype: int = FLOAT) -> int:
+        a = np.ascontiguousarray(arr, dtype="<f4" if ctype == FLOAT else "<u2")
+        views.append({"buffer": 0, "byteOffset": binary.add(a.tobytes()), "byteLength": a.nbytes})
+        acc: dict[str, Any] = {"bufferView": len(views) - 1, "componentType": ctype, "count": len(a), "type": atype}
         if minmax:
-            flat = a32.reshape(len(a32), -1)
+            flat = a.reshape(len(a), -1)
             acc["min"], acc["max"] = flat.min(0).tolist(), flat.max(0).tolist()
         accessors.append(acc)
         return len(accessors) - 1
+
+    for prim, attr_name, arr, ctype, atype in repaired:
+        prim["attributes"][attr_name] = add_accessor(arr, atype, ctype=ctype)
 
     times = np.arange(T, dtype=np.float64) / fps
     t_acc = add_accessor(times, "SCALAR", minmax=True)

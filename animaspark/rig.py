@@ -149,6 +149,7 @@ class Rig:
     doc: GltfDocument | None = field(default=None, repr=False)
     unweighted_joints: list[str] = field(default_factory=list)
     scene_local: np.ndarray | None = None  # the node transforms as stored in the file (may differ from bind)
+    dropped_clips: dict[int, tuple[str, str]] = field(default_factory=dict)  # animation index -> (name, why)
 
     def __post_init__(self) -> None:
         if self.order is None:
@@ -181,6 +182,9 @@ class Rig:
         matches = [c for c in self.clips if c.short_name == name or c.short_name.lower() == name.lower()]
         if len(matches) == 1:
             return matches[0]
+        for ai, (full, why) in self.dropped_clips.items():
+            if name in (full, full.split("|")[-1]) or full.split("|")[-1].lower() == name.lower():
+                raise AnimaSparkError(self.path, f"animations[{ai}]", f"the clip {full!r} is unusable: {why}")
         names = ", ".join(repr(c.name) for c in self.clips) or "none"
         raise AnimaSparkError(self.path, "animations", f"expected a clip named {name!r}; the file has {names}")
 
@@ -292,19 +296,33 @@ class Rig:
 
 
 # ============================================================================ loading
-def load_rig(path: str | Path) -> Rig:
-    """Load a rigged model. .glb/.gltf as glTF 2.0; .txt (rig.txt) or a folder as RigNet."""
+MAX_JOINTS = 500  # the default of render.max_joints
+MAX_COORD = 1e8  # |coordinate| beyond this (in the file's units) is garbage, not a model: refused
+
+
+def load_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
+    """Load a rigged model. .glb/.gltf as glTF 2.0; .txt (rig.txt) or a folder as RigNet.
+
+    max_joints (`render.max_joints`): rigs with more joints are refused before their data is read."""
     path = Path(path)
     if not path.exists():
         raise AnimaSparkError(path, None, "file does not exist")
     if path.is_dir() or path.suffix.lower() in (".txt", ".obj"):
         from .rignet import load_rignet
 
-        return load_rignet(path)
-    return load_gltf_rig(path)
+        return load_rignet(path, max_joints=max_joints)
+    return load_gltf_rig(path, max_joints=max_joints)
 
 
-def load_gltf_rig(path: str | Path) -> Rig:
+def check_joint_count(path: Path, field_: str, n: int, max_joints: int) -> None:
+    """Refuse a rig of more than `max_joints` joints (each needs a distinct colour disk, and the
+    per-frame skinning and tracking grow with it) before anything is allocated for them."""
+    if n > max_joints:
+        raise AnimaSparkError(path, field_, f"expected at most {max_joints} joints (render.max_joints), got {n}; "
+                                            "raise render.max_joints to try anyway")  # fmt: skip
+
+
+def load_gltf_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
     doc = load_document(path)
     path = doc.path
     js = doc.json
@@ -361,6 +379,7 @@ def load_gltf_rig(path: str | Path) -> Rig:
     skins_js = js.get("skins", [])
     if not skins_js:
         raise doc.err("skins", "expected at least one skin (a rigged model), the file has none")
+    check_joint_count(path, "skins", len({j for sk in skins_js for j in sk["joints"]}), max_joints)
     joint_nodes: list[int] = []
     jindex: dict[int, int] = {}
     skins: list[Skin] = []
@@ -388,6 +407,7 @@ def load_gltf_rig(path: str | Path) -> Rig:
                 )
             ibm = ibm.astype(np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
             _finite(doc, ibm, f"skins[{si}].inverseBindMatrices", None)
+            _bounded(doc, ibm, f"skins[{si}].inverseBindMatrices")
             dets = np.abs(np.linalg.det(ibm[:, :3, :3]))
             if np.any(dets < 1e-18):
                 k = int(np.argmin(dets))
@@ -412,7 +432,7 @@ def load_gltf_rig(path: str | Path) -> Rig:
             used[p.joints[p.weights > 0]] = True
     unweighted = [names[joint_nodes[j]] for j in np.flatnonzero(~used)]
 
-    clips = _load_clips(doc, names)
+    clips, dropped = _load_clips(doc, names)
     scene_local = rest_local.copy()
     rest_local = _bind_pose_local(path, parent, order, scene_local, joint_nodes_arr, skins, primitives)
     for n in joint_nodes_arr:
@@ -421,7 +441,7 @@ def load_gltf_rig(path: str | Path) -> Rig:
     rig = Rig(
         path=path, node_names=names, node_parent=parent, rest_t=rest_t, rest_q=rest_q, rest_s=rest_s,
         rest_local=rest_local, joint_nodes=joint_nodes_arr, skins=skins, primitives=primitives, clips=clips,
-        order=order, doc=doc, unweighted_joints=unweighted, scene_local=scene_local,
+        order=order, doc=doc, unweighted_joints=unweighted, scene_local=scene_local, dropped_clips=dropped,
     )  # fmt: skip
     return rig
 
@@ -484,6 +504,13 @@ def _finite(doc: GltfDocument, a: np.ndarray, where: str, size: int | None) -> n
         raise doc.err(where, f"expected {size} numbers, got {a.size}")
     if not np.all(np.isfinite(a)):
         raise doc.err(where, "expected finite numbers, found NaN or inf")
+    return _bounded(doc, a, where)
+
+
+def _bounded(doc: GltfDocument, a: np.ndarray, where: str) -> np.ndarray:
+    """A coordinate of 1e38 is finite but no model: the frame would be fitted to it (a pixel-sized rig)."""
+    if a.size and float(np.abs(a).max()) > MAX_COORD:
+        raise doc.err(where, f"expected coordinates within +-{MAX_COORD:.0e}, got {float(np.abs(a).max()):.3g}")
     return a
 
 
@@ -491,14 +518,16 @@ def _topological_order(path: Path, parent: np.ndarray, names: list[str]) -> np.n
     nn = len(parent)
     depth = np.full(nn, -1)
     for i in range(nn):
-        chain = []
+        chain: list[int] = []
+        seen: set[int] = set()
         j = i
         while j >= 0 and depth[j] < 0:
-            if j in chain:
+            if j in seen:
                 raise AnimaSparkError(
                     path, f"nodes[{j}] ({names[j]}).children", "cyclic hierarchy: a node is its own ancestor"
                 )
             chain.append(j)
+            seen.add(j)
             j = parent[j]
         base = -1 if j < 0 else depth[j]
         for k, n in enumerate(reversed(chain)):
@@ -549,12 +578,12 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
         mi = node["mesh"]
         mesh = doc.item("meshes", mi, f"nodes[{ni}].mesh")
         si = node.get("skin", -1)
-        if si != -1 and not (isinstance(si, int) and 0 <= si < len(skins)):
+        if si != -1 and not 0 <= si < len(skins):
             raise doc.err(f"nodes[{ni}].skin", f"expected a skin index 0..{len(skins) - 1}, got {si!r}")
-        for pi, p in enumerate(mesh.get("primitives", [])):
+        for pi, p in enumerate(mesh["primitives"]):
             where = f"meshes[{mi}].primitives[{pi}]"
             mode = p.get("mode", 4)
-            attrs = p.get("attributes", {})
+            attrs = p["attributes"]
             draco = "KHR_draco_mesh_compression" in p.get("extensions", {})
             dec = doc.draco_primitive(mi, pi, p) if draco else None
 
@@ -572,13 +601,14 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
                 raise doc.err(f"{where}.attributes.POSITION", f"expected (V, 3) positions, got {pos.shape}")
             if not np.all(np.isfinite(pos)):
                 raise doc.err(f"{where}.attributes.POSITION", "expected finite numbers, found NaN or inf")
+            _bounded(doc, pos, f"{where}.attributes.POSITION")
             if dec is not None:
                 idx = dec["indices"]
             elif "indices" in p:
                 idx = doc.read_accessor(p["indices"], f"{where}.indices").astype(np.int64)
             else:
                 idx = np.arange(len(pos))
-            faces = _triangulate(doc, where, mode, np.asarray(idx, dtype=np.int64))
+            faces = _triangulate(doc, where, mode, np.asarray(idx, dtype=np.int64).reshape(-1))
             if len(faces) == 0:
                 raise doc.err(f"{where}.indices", f"expected triangles, the mesh '{mesh.get('name', mi)}' has no faces")
             if faces.max() >= len(pos) or faces.min() < 0:
@@ -586,50 +616,15 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
             nrm = attr("NORMAL")
             uv = attr("TEXCOORD_0")
             col = attr("COLOR_0")
-            prim = Primitive(positions=pos, normals=None if nrm is None else np.asarray(nrm, np.float64),
-                             faces=faces, node=ni, skin=si if si is not None else -1,
-                             uv=None if uv is None else np.asarray(uv, np.float32),
-                             colors=None if col is None else np.asarray(col, np.float32))  # fmt: skip
+            prim = Primitive(positions=pos, normals=None, faces=faces, node=ni, skin=si,
+                             uv=None if uv is None else np.nan_to_num(np.asarray(uv, np.float32)),
+                             colors=None if col is None else np.nan_to_num(np.asarray(col, np.float32)))  # fmt: skip
             if si >= 0:
-                jsets, wsets = [], []
-                nj = len(skins[si].joints)
-                for k in range(4):
-                    j, w = attr(f"JOINTS_{k}"), attr(f"WEIGHTS_{k}")
-                    if j is None or w is None:
-                        break
-                    j, w = np.asarray(j), np.asarray(w, dtype=np.float64)
-                    for nm, a in ((f"JOINTS_{k}", j), (f"WEIGHTS_{k}", w)):
-                        if a.ndim != 2 or a.shape != (len(pos), 4):
-                            raise doc.err(
-                                f"{where}.attributes.{nm}", f"expected {len(pos)} VEC4 (one per vertex), got {a.shape}"
-                            )
-                    j = j.astype(np.int64)
-                    if j.max() >= nj or j.min() < 0:
-                        raise doc.err(f"{where}.attributes.JOINTS_{k}", f"expected joint indices < {nj}, got {j.max()}")
-                    if not np.all(np.isfinite(w)) or np.any(w < 0):
-                        raise doc.err(f"{where}.attributes.WEIGHTS_{k}", "expected finite non-negative weights")
-                    jsets.append(j)
-                    wsets.append(w)
-                if not jsets:
-                    raise doc.err(f"{where}.attributes", "expected JOINTS_0 and WEIGHTS_0 on a skinned mesh")
-                jl = np.concatenate(jsets, axis=1)
-                wl = np.concatenate(wsets, axis=1)
-                wsum = wl.sum(1)
-                if np.any(wsum <= 1e-8):
-                    bad = int(np.sum(wsum <= 1e-8))
-                    raise doc.err(
-                        f"{where}.attributes.WEIGHTS_0", f"expected every vertex to have a weight, {bad} have none"
-                    )
-                off = np.abs(wsum - 1.0) > 2e-3
-                if np.any(off):
-                    warn(doc.path, f"{where}.attributes.WEIGHTS_0",
-                         f"weights of {int(off.sum())} vertices do not sum to 1 (max error {np.abs(wsum - 1).max():.3g}); normalised")  # fmt: skip
-                wl = wl / wsum[:, None]
+                jl, wl = _skin_attributes(doc, where, p, attr, pos, skins[si], (mi, pi))
                 prim.local_joints = jl
                 prim.joints = skins[si].joints[jl]
                 prim.weights = wl
-            if nrm is None:
-                prim.normals = _vertex_normals(pos, faces)
+            prim.normals = _normals(doc, where, nrm, pos, faces, (mi, pi))
             _apply_material(doc, prim, p.get("material"), materials, textures_cache)
             prims.append(prim)
     if not prims:
@@ -637,17 +632,104 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
     return prims
 
 
+def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin,
+                     key: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(V, K) skin-local joint indices and weights summing to 1 of one primitive.
+
+    Refused: normalized or fractional JOINTS, a joint index out of range where the weight is not 0,
+    negative weights. Repaired with one warning naming each count (and the repaired values written by
+    the export, through doc.overrides): NaN weights (set to 0), bad joint indices in slots of weight 0
+    (set to 0), vertices without any weight (bound to the joint nearest them in the bind pose), weight
+    sums off 1 (normalised)."""
+    nv, nj = len(pos), len(skin.joints)
+    jsets, wsets = [], []
+    for k in range(4):
+        j, w = attr(f"JOINTS_{k}"), attr(f"WEIGHTS_{k}")
+        if j is None or w is None:
+            break
+        jname = f"{where}.attributes.JOINTS_{k}"
+        jacc = doc.item("accessors", p["attributes"][f"JOINTS_{k}"], jname)
+        if jacc.get("normalized") or jacc["componentType"] == 5126 and not np.all(np.mod(j, 1) == 0):
+            raise doc.err(jname, "expected unsigned byte or short joint indices (not normalized or fractional)")
+        j, w = np.asarray(j), np.asarray(w, dtype=np.float64)
+        for nm, a in ((f"JOINTS_{k}", j), (f"WEIGHTS_{k}", w)):
+            if a.ndim != 2 or a.shape != (nv, 4):
+                raise doc.err(f"{where}.attributes.{nm}", f"expected {nv} VEC4 (one per vertex), got {a.shape}")
+        j = np.nan_to_num(j.astype(np.float64), nan=-1).astype(np.int64)
+        if np.any(w < 0):
+            raise doc.err(
+                f"{where}.attributes.WEIGHTS_{k}", "expected finite non-negative weights, found negative ones"
+            )
+        if np.any(((j >= nj) | (j < 0)) & (np.nan_to_num(w) > 0)):
+            raise doc.err(jname, f"expected joint indices < {nj} where the weight is not 0, got {j.max()}")
+        jsets.append(j)
+        wsets.append(w)
+    if not jsets:
+        raise doc.err(f"{where}.attributes", "expected JOINTS_0 and WEIGHTS_0 on a skinned mesh")
+    jl = np.concatenate(jsets, axis=1)
+    wl = np.concatenate(wsets, axis=1)
+    repairs = []
+    nan = ~np.isfinite(wl)
+    if nan.any():
+        repairs.append(f"{int(nan.any(1).sum())} vertices have NaN weights (set to 0)")
+        wl[nan] = 0.0
+    bad = (jl < 0) | (jl >= nj)
+    if bad.any():
+        repairs.append(f"{int(bad.sum())} joint indices >= {nj} in slots of weight 0 (set to 0)")
+        jl[bad] = 0
+    wsum = wl.sum(1)
+    zero = wsum <= 1e-8
+    if zero.any():
+        # The skin's joints in the mesh's bind space: inverse(IBM) places joint k there.
+        jpos = np.linalg.inv(skin.inverse_bind)[:, :3, 3]
+        rows = np.flatnonzero(zero)
+        near = np.concatenate([np.argmin(((pos[r, None] - jpos[None]) ** 2).sum(-1), axis=1)
+                               for r in np.array_split(rows, max(1, len(rows) // 4096))])  # fmt: skip
+        jl[rows], wl[rows] = 0, 0.0
+        jl[rows, 0], wl[rows, 0] = near, 1.0
+        repairs.append(f"{len(rows)} vertices have no weight (bound to the joint nearest them)")
+        wsum = wl.sum(1)
+    off = np.abs(wsum - 1.0) > 2e-3
+    if off.any():
+        repairs.append(f"weights of {int(off.sum())} vertices do not sum to 1 "
+                       f"(max error {np.abs(wsum - 1).max():.3g}); normalised")  # fmt: skip
+    wl = wl / wsum[:, None]
+    if repairs:
+        warn(doc.path, f"{where}.attributes.WEIGHTS_0", "; ".join(repairs) + "; the export writes the repaired weights")
+        doc.overrides[key + ("skin",)] = (jl.copy(), wl.copy())
+    return jl, wl
+
+
+def _normals(doc, where: str, nrm, pos: np.ndarray, faces: np.ndarray, key: tuple[int, int]) -> np.ndarray:
+    """The file's normals, with NaN/inf or zero-length ones recomputed from the faces (warned, and the
+    export writes the repaired ones); all computed when the file has none."""
+    computed = _vertex_normals(pos, faces)
+    if nrm is None:
+        return computed
+    nrm = np.asarray(nrm, np.float64)
+    if nrm.shape != pos.shape:
+        raise doc.err(f"{where}.attributes.NORMAL", f"expected {len(pos)} VEC3 (one per vertex), got {nrm.shape}")
+    bad = ~np.isfinite(nrm).all(1)
+    if bad.any():
+        nrm = np.where(bad[:, None], computed, nrm)
+        warn(doc.path, f"{where}.attributes.NORMAL", f"{int(bad.sum())} normals are NaN or inf; recomputed "
+                                                     "from the faces (the export writes the repaired normals)")  # fmt: skip
+        doc.overrides[key + ("NORMAL",)] = nrm.astype(np.float32)
+    return nrm
+
+
 def _triangulate(doc, where: str, mode: int, idx: np.ndarray) -> np.ndarray:
     if mode == 4:
         n = len(idx) // 3 * 3
         return idx[:n].reshape(-1, 3)
-    if mode == 5:  # strip
-        f = [(idx[i], idx[i + 1], idx[i + 2]) if i % 2 == 0 else (idx[i + 1], idx[i], idx[i + 2])
-             for i in range(len(idx) - 2)]  # fmt: skip
-        return np.asarray(f, dtype=np.int64).reshape(-1, 3)
+    i = np.arange(max(len(idx) - 2, 0))
+    if mode == 5:  # strip: odd triangles swap their first two corners to keep the winding
+        odd = i % 2 == 1
+        a, b = np.where(odd, idx[i + 1], idx[i]), np.where(odd, idx[i], idx[i + 1])
+        return np.stack([a, b, idx[i + 2]], axis=1) if len(i) else np.zeros((0, 3), np.int64)
     if mode == 6:  # fan
-        f = [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
-        return np.asarray(f, dtype=np.int64).reshape(-1, 3)
+        return np.stack([np.full(len(i), idx[0]), idx[i + 1], idx[i + 2]], axis=1) if len(i) else \
+            np.zeros((0, 3), np.int64)  # fmt: skip
     return np.zeros((0, 3), dtype=np.int64)  # points / lines carry no faces
 
 
@@ -659,74 +741,135 @@ def _vertex_normals(pos: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
+MAX_TEXTURE_PIXELS = 1 << 26  # 8192 x 8192: a larger declared image is not decoded (its header may lie)
+
+
+def _image_pixels(data: bytes) -> int | None:
+    """Width x height from a PNG or JPEG header (None when unknown), read before decoding."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+        return w * h
+    if data[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(data):
+            if data[i] != 0xFF:
+                return None
+            marker, seg = data[i + 1], int.from_bytes(data[i + 2 : i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                return int.from_bytes(data[i + 5 : i + 7], "big") * int.from_bytes(data[i + 7 : i + 9], "big")
+            i += 2 + seg
+    return None
+
+
 def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
-    if mat_i is None or not (isinstance(mat_i, int) and 0 <= mat_i < len(materials)):
+    """Base colour and base-colour texture. A dangling, missing or undecodable texture renders
+    untextured with a warning (and is marked broken, so the export drops it)."""
+    if mat_i is None or not 0 <= mat_i < len(materials):
         return
     prim.material = mat_i
     pbr = materials[mat_i].get("pbrMetallicRoughness", {})
     prim.base_color = np.asarray(pbr.get("baseColorFactor", [1, 1, 1, 1]), dtype=np.float32)
     tex = pbr.get("baseColorTexture")
-    if tex is None or prim.uv is None:
+    if tex is None:
         return
-    ti = tex.get("index")
+    ti = tex["index"]
+    where = f"materials[{mat_i}].pbrMetallicRoughness.baseColorTexture"
     if ti not in cache:
         cache[ti] = None
-        try:
-            src = doc.item("textures", ti, f"materials[{mat_i}].baseColorTexture").get("source")
-            if src is not None:
-                data = doc.image_bytes(src)
-                if data:
-                    import cv2
+        problem = doc.texture_problem(ti)
+        src = None if problem else doc.get("textures")[ti].get("source")
+        data = doc.image_bytes(src) if src is not None and prim.uv is not None else None
+        if data is not None:
+            import cv2
 
+            px = _image_pixels(data)
+            img = None
+            if px is not None and px > MAX_TEXTURE_PIXELS:
+                problem = f"images[{src}] declares {px} pixels (more than {MAX_TEXTURE_PIXELS})"
+            else:
+                try:
                     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-                    if img is not None:
-                        if img.ndim == 2:
-                            img = np.repeat(img[..., None], 3, axis=2)
-                        img = img[..., [2, 1, 0, 3]] if img.shape[2] == 4 else img[..., ::-1]
-                        cache[ti] = np.ascontiguousarray(img)
-        except AnimaSparkError:
-            raise
-        except Exception as e:  # an undecodable texture is not fatal: fall back to the base colour
-            warn(doc.path, f"textures[{ti}]", f"could not decode the base colour texture ({e}); using the base colour")
+                except cv2.error as e:
+                    problem = f"images[{src}] does not decode ({str(e).strip().splitlines()[-1]})"
+                if img is None and problem is None:
+                    problem = f"images[{src}] does not decode as an image"
+            if img is not None:
+                if img.ndim == 2:
+                    img = np.repeat(img[..., None], 3, axis=2)
+                img = (
+                    img[..., [2, 1, 0, 3]]
+                    if img.shape[2] == 4
+                    else img[
+                        ...,
+                        ::-1,
+                    ]
+                )
+                cache[ti] = np.ascontiguousarray(img[..., :4]).astype(np.uint8)
+            elif src is not None:
+                doc.broken_images[src] = problem
+        if problem:
+            warn(doc.path, where, f"{problem}; rendered untextured (the export drops the texture)")
     prim.texture = cache[ti]
 
 
-def _load_clips(doc: GltfDocument, names: list[str]) -> list[Clip]:
-    clips = []
+def _load_clips(doc: GltfDocument, names: list[str]) -> tuple[list[Clip], dict[int, tuple[str, str]]]:
+    """The file's clips, and those that cannot be played (NaN keys, times that do not increase, bad
+    indices), dropped with a warning: {animation index: (name, why)}; a run that asks for one is refused."""
+    clips, dropped = [], {}
     for ai, anim in enumerate(doc.get("animations")):
-        samplers = anim.get("samplers", [])
-        chans = []
-        for ci, ch in enumerate(anim.get("channels", [])):
-            tgt = ch.get("target", {})
-            path = tgt.get("path")
-            node = tgt.get("node")
-            if path not in ("translation", "rotation", "scale") or node is None:
-                continue  # morph weights / pointer targets do not move the skeleton
-            si = ch.get("sampler")
-            if not isinstance(si, int) or not 0 <= si < len(samplers):
-                raise doc.err(f"animations[{ai}].channels[{ci}].sampler",
-                              f"expected a sampler index 0..{len(samplers) - 1}, got {si!r}")  # fmt: skip
-            if not isinstance(node, int) or not 0 <= node < len(names):
-                raise doc.err(f"animations[{ai}].channels[{ci}].target.node",
-                              f"expected a node index 0..{len(names) - 1}, got {node!r}")  # fmt: skip
-            s = samplers[si]
-            where = f"animations[{ai}].samplers[{si}]"
-            interp = s.get("interpolation", "LINEAR")
-            if interp not in ("LINEAR", "STEP", "CUBICSPLINE"):
-                raise doc.err(where + ".interpolation", f"expected LINEAR, STEP or CUBICSPLINE, got {interp!r}")
-            times = doc.read_accessor(s["input"], where + ".input").astype(np.float64).reshape(-1)
-            vals = doc.read_accessor(s["output"], where + ".output").astype(np.float64)
-            if vals.ndim == 1:
-                vals = vals[:, None]
-            if not np.all(np.isfinite(times)) or not np.all(np.isfinite(vals)):
-                raise doc.err(where, "expected finite key times and values, found NaN or inf")
-            k = len(times)
-            expect = 3 * k if interp == "CUBICSPLINE" else k
-            if len(vals) != expect or k == 0:
-                raise doc.err(where + ".output", f"expected {expect} values for {k} keys ({interp}), got {len(vals)}")
-            chans.append(Channel(node=int(node), path=path, times=times, values=vals, interpolation=interp))
-        clips.append(Clip(name=str(anim.get("name") or f"animation_{ai}"), channels=chans))
-    return clips
+        name = str(anim.get("name") or f"animation_{ai}")
+        try:
+            clips.append(Clip(name=name, channels=_clip_channels(doc, ai, anim, names)))
+        except AnimaSparkError as e:
+            why = f"{e.field}: {e.message}"
+            dropped[ai] = (name, why)
+            warn(doc.path, f"animations[{ai}] ({name})", f"dropped the clip ({why})")
+    return clips, dropped
+
+
+def _clip_channels(doc: GltfDocument, ai: int, anim: dict, names: list[str]) -> list[Channel]:
+    samplers = anim.get("samplers", [])
+    chans = []
+    for ci, ch in enumerate(anim.get("channels", [])):
+        tgt = ch["target"]
+        path = tgt["path"]
+        node = tgt.get("node")
+        if path not in ("translation", "rotation", "scale") or node is None:
+            continue  # morph weights / pointer targets do not move the skeleton
+        si = ch["sampler"]
+        if not 0 <= si < len(samplers):
+            raise doc.err(f"animations[{ai}].channels[{ci}].sampler",
+                          f"expected a sampler index 0..{len(samplers) - 1}, got {si!r}")  # fmt: skip
+        if not 0 <= node < len(names):
+            raise doc.err(f"animations[{ai}].channels[{ci}].target.node",
+                          f"expected a node index 0..{len(names) - 1}, got {node!r}")  # fmt: skip
+        s = samplers[si]
+        where = f"animations[{ai}].samplers[{si}]"
+        interp = s.get("interpolation", "LINEAR")
+        if interp not in ("LINEAR", "STEP", "CUBICSPLINE"):
+            raise doc.err(where + ".interpolation", f"expected LINEAR, STEP or CUBICSPLINE, got {interp!r}")
+        times = doc.read_accessor(s["input"], where + ".input").astype(np.float64).reshape(-1)
+        vals = doc.read_accessor(s["output"], where + ".output").astype(np.float64)
+        if vals.ndim == 1:
+            vals = vals[:, None]
+        if not np.all(np.isfinite(times)) or not np.all(np.isfinite(vals)):
+            raise doc.err(where, "expected finite key times and values, found NaN or inf")
+        if np.any(np.diff(times) <= 0):
+            k = int(np.argmax(np.diff(times) <= 0))
+            raise doc.err(where + ".input", f"expected increasing key times, key {k + 1} ({times[k + 1]:.6g} s) "
+                                            f"does not follow key {k} ({times[k]:.6g} s)")  # fmt: skip
+        k = len(times)
+        expect = 3 * k if interp == "CUBICSPLINE" else k
+        if len(vals) != expect or k == 0:
+            raise doc.err(where + ".output", f"expected {expect} values for {k} keys ({interp}), got {len(vals)}")
+        width = {"rotation": 4}.get(path, 3)
+        if vals.shape[1] != width:
+            raise doc.err(where + ".output", f"expected VEC{width} values for {path}, got {vals.shape[1]} per key")
+        keys = vals.reshape(k, 3, -1)[:, 1] if interp == "CUBICSPLINE" else vals
+        if path == "rotation" and np.any(np.linalg.norm(keys, axis=1) < 1e-8):
+            raise doc.err(where + ".output", "expected unit quaternions, found a zero one")
+        chans.append(Channel(node=int(node), path=path, times=times, values=vals, interpolation=interp))
+    return chans
 
 
 __all__ = ["Rig", "Skin", "Primitive", "Clip", "Channel", "load_rig", "load_gltf_rig", "quat_to_mat"]

@@ -10,6 +10,9 @@ The .obj holds v / vn / vt / f lines (indices 1-based, negative ones relative; p
 The loaded rig has one node per joint (nodes == joints, in `joints` line order). Its rest pose is the
 file's: identity rotations, unit scale, translation = joint position - parent position, and
 inverse_bind = inverse of each joint's rest world matrix, so skinning the rest pose gives the mesh back.
+`rig.doc` is the same rig as a glTF document (`rignet_document`: the joint nodes, then one mesh node;
+the mesh, the skin from the rig's weights, the inverse bind matrices), so the GLB export writes a RigNet
+rig like any other model. Both files must be regular files (a FIFO would block the read).
 
 Shape legend (J: joints == nodes, V: obj vertices, F: triangles, K: most influences of one vertex)
     rest_t, rest_s      J 3        rest_q     J 4 (xyzw)      rest_local, scene_local   J 4 4
@@ -25,8 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AnimaSparkError, warn
+from .gltf import MAX_JSON_BYTES, GltfDocument, _Source, read_regular
 from .io import atomic_path
-from .rig import Primitive, Rig, Skin, _unique_names, _vertex_normals
+from .rig import MAX_JOINTS, Primitive, Rig, Skin, _unique_names, _vertex_normals, check_joint_count
 from .transforms import trs_to_mat
 
 Records = dict[str, list[tuple[int, list[str]]]]
@@ -34,11 +38,13 @@ KEYS = ("joints", "root", "hier", "skin")
 
 
 # ============================================================================ reading
-def load_rignet(path: str | Path) -> Rig:
-    """Load a RigNet rig from its rig.txt, its .obj or a folder holding both (see module docstring)."""
+def load_rignet(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
+    """Load a RigNet rig from its rig.txt, its .obj or a folder holding both (see module docstring).
+    max_joints (`render.max_joints`): more `joints` lines are refused before the mesh is read."""
     txt, obj = _pair(Path(path))
-    positions, normals, faces, uv = _read_obj(obj)
     rec = _read_records(txt)
+    check_joint_count(txt, "joints", len(rec["joints"]), max_joints)
+    positions, normals, faces, uv = _read_obj(obj)
     names, world_t, parent, root = _skeleton(txt, rec)
     joints, weights = _skin_weights(txt, obj, rec, names, len(positions))
 
@@ -56,7 +62,63 @@ def load_rignet(path: str | Path) -> Rig:
               rest_local=rest_local, joint_nodes=np.arange(nj), skins=[], primitives=[prim], clips=[],
               unweighted_joints=[names[j] for j in np.flatnonzero(~used)], scene_local=rest_local.copy())  # fmt: skip
     rig.skins.append(Skin(name="rignet", joints=np.arange(nj), inverse_bind=np.linalg.inv(rig.world(rest_local))))
+    rig.doc = rignet_document(rig)
     return rig
+
+
+def rignet_document(rig: Rig) -> GltfDocument:
+    """The RigNet rig as an in-memory glTF document: nodes 0..J-1 the joints (rest translations, children
+    as in the rig), node J the skinned mesh (a scene root); POSITION (with min/max), NORMAL, TEXCOORD_0
+    (v flipped: .obj has v up, glTF v down), indices, JOINTS_n/WEIGHTS_n (the rig's influences in sets of
+    4, zero-padded), inverse bind matrices."""
+    prim, nj = rig.primitives[0], rig.num_joints
+    blob, views, accessors = bytearray(), [], []
+
+    def add(arr: np.ndarray, ctype: int, atype: str, target: int | None = None, minmax: bool = False) -> int:
+        blob.extend(b"\0" * (-len(blob) % 4))
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": arr.nbytes}
+                     | ({"target": target} if target else {}))  # fmt: skip
+        blob.extend(np.ascontiguousarray(arr).tobytes())
+        acc = {"bufferView": len(views) - 1, "componentType": ctype, "count": len(arr), "type": atype}
+        if minmax:
+            acc["min"], acc["max"] = arr.min(0).tolist(), arr.max(0).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    attrs = {"POSITION": add(prim.positions.astype("<f4"), 5126, "VEC3", 34962, minmax=True)}
+    nrm = prim.normals / np.maximum(np.linalg.norm(prim.normals, axis=1, keepdims=True), 1e-12)
+    attrs["NORMAL"] = add(nrm.astype("<f4"), 5126, "VEC3", 34962)
+    if prim.uv is not None:
+        attrs["TEXCOORD_0"] = add((prim.uv * [1, -1] + [0, 1]).astype("<f4"), 5126, "VEC2", 34962)
+    k = prim.weights.shape[1]
+    sets = -(-k // 4)
+    joints = np.zeros((len(prim.weights), 4 * sets), dtype="<u2")
+    weights = np.zeros((len(prim.weights), 4 * sets), dtype="<f4")
+    joints[:, :k], weights[:, :k] = prim.local_joints, prim.weights
+    for s in range(sets):
+        attrs[f"JOINTS_{s}"] = add(joints[:, 4 * s : 4 * s + 4], 5123, "VEC4", 34962)
+        attrs[f"WEIGHTS_{s}"] = add(weights[:, 4 * s : 4 * s + 4], 5126, "VEC4", 34962)
+    indices = add(prim.faces.reshape(-1).astype("<u4"), 5125, "SCALAR", 34963)
+    ibm = add(rig.skins[0].inverse_bind.transpose(0, 2, 1).reshape(nj, 16).astype("<f4"), 5126, "MAT4")
+    kids: list[list[int]] = [[] for _ in range(nj)]
+    for j, p in enumerate(rig.node_parent):
+        if p >= 0:
+            kids[p].append(j)
+    nodes = [{"name": rig.node_names[j], "translation": rig.rest_t[j].tolist()} | ({"children": kids[j]} if kids[j]
+             else {}) for j in range(nj)]  # fmt: skip
+    nodes.append({"name": rig.path.stem or "mesh", "mesh": 0, "skin": 0})
+    roots = [j for j in range(nj) if rig.node_parent[j] < 0]
+    blob.extend(b"\0" * (-len(blob) % 4))
+    js = {
+        "asset": {"version": "2.0", "generator": "animaspark (RigNet rig)"},
+        "scene": 0, "scenes": [{"nodes": roots + [nj]}], "nodes": nodes,
+        "meshes": [{"primitives": [{"attributes": attrs, "indices": indices, "material": 0, "mode": 4}]}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [float(c) for c in prim.base_color],
+                                                "metallicFactor": 0.0, "roughnessFactor": 1.0}}],
+        "skins": [{"joints": list(range(nj)), "inverseBindMatrices": ibm, "skeleton": roots[0]}],
+        "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}],
+    }  # fmt: skip
+    return GltfDocument(path=rig.path, json=js, buffers=[_Source(size=len(blob), data=bytes(blob))])
 
 
 def _pair(path: Path) -> tuple[Path, Path]:
@@ -94,10 +156,8 @@ def _only(folder: Path, ext: str, preferred: str | None) -> Path:
 
 
 def _lines(path: Path) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError as e:
-        raise AnimaSparkError(path, "path", f"could not read the file ({e.strerror or e})") from e
+    """The lines of a regular file (a FIFO or device is refused without blocking; size bounded)."""
+    return read_regular(path, "path", limit=MAX_JSON_BYTES).decode("utf-8", errors="replace").splitlines()
 
 
 def _floats(path: Path, where: str, tokens: list[str], n: int) -> list[float]:

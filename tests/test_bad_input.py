@@ -16,16 +16,32 @@ from animaspark.errors import AnimaSparkError, AnimaSparkWarning
 from animaspark.rig import load_rig
 
 from .conftest import ASSETS  # noqa: E402
-from .gltf_factory import accessor_view, build_rig, chain_mesh, chain_weights, glb_bytes, make_rig_gltf, prim_attr
+from .gltf_factory import (
+    BEND_CLIP,
+    accessor_view,
+    build_rig,
+    chain_mesh,
+    chain_weights,
+    glb_bytes,
+    make_rig_gltf,
+    prim_attr,
+)
 
 FOX = ASSETS / "fox_quaternius.glb"
 MANGLED = ASSETS / "bad" / "fox_text_mangled.glb"
 
 
-def expect_error(path: Path, *fields: str) -> str:
-    """load_rig(path) raises AnimaSparkError whose str is one line with the path and every given field."""
+def expect_error(path: Path, *fields: str, clip: str | None = None) -> str:
+    """load_rig(path) raises AnimaSparkError whose str is one line with the path and every given field.
+    With `clip`: loading warns that the clip is dropped, and asking for it raises."""
     with pytest.raises(AnimaSparkError) as ei:
-        load_rig(path)
+        if clip is None:
+            load_rig(path)
+        else:
+            with pytest.warns(AnimaSparkWarning, match="dropped the clip"):
+                rig = load_rig(path)
+            assert clip not in [c.name for c in rig.clips]
+            rig.base_local(clip.split("|")[-1])
     msg = str(ei.value)
     assert "\n" not in msg and "\r" not in msg, msg
     assert str(path) in msg, msg
@@ -340,16 +356,30 @@ def test_non_finite_animation_key(tmp_path):
     def mut(js, b):
         accessor_view(js, b, js["animations"][0]["samplers"][0]["output"])[1, 2] = np.inf
 
-    expect_error(rig_file(tmp_path, "anim", mut, anim_interpolation="LINEAR"), "animations[0].samplers[0]")
+    expect_error(rig_file(tmp_path, "anim", mut, anim_interpolation="LINEAR"), "animations[0]", "NaN or inf",
+                 clip=BEND_CLIP)  # fmt: skip
+
+
+def test_key_times_that_do_not_increase(tmp_path):
+    def mut(js, b):
+        accessor_view(js, b, js["animations"][0]["samplers"][0]["input"])[2] = 1.0
+
+    expect_error(rig_file(tmp_path, "anim", mut, anim_interpolation="LINEAR"), "animations[0]", "increasing",
+                 clip=BEND_CLIP)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- weights
-def test_vertex_with_all_zero_weights(tmp_path):
+def test_vertex_with_all_zero_weights_is_bound_to_its_nearest_joint(tmp_path):
     def mut(js, b):
         accessor_view(js, b, prim_attr(js, "WEIGHTS_0"))[7] = 0.0
 
-    msg = expect_error(rig_file(tmp_path, "zerow", mut), "WEIGHTS_0")
-    assert "1 have none" in msg
+    with pytest.warns(AnimaSparkWarning, match="1 vertices have no weight") as rec:
+        rig = load_rig(rig_file(tmp_path, "zerow", mut))
+    assert "WEIGHTS_0" in str(rec[0].message)
+    prim = rig.primitives[0]
+    w = rig.world(rig.rest_local)
+    near = np.argmin(np.linalg.norm(rig.joint_positions(w) - rig.bind_vertices()[0][7], axis=1))
+    assert prim.weights[7].max() == 1.0 and prim.joints[7, np.argmax(prim.weights[7])] == near
 
 
 def test_negative_weight(tmp_path):
@@ -469,14 +499,14 @@ def test_animation_sampler_index_out_of_range(tmp_path):
     def mut(js, b):
         js["animations"][0]["channels"][0]["sampler"] = 5
 
-    expect_error(rig_file(tmp_path, "samp", mut, anim_interpolation="LINEAR"), "animations[0]")
+    expect_error(rig_file(tmp_path, "samp", mut, anim_interpolation="LINEAR"), "animations[0]", clip=BEND_CLIP)
 
 
 def test_animation_target_node_out_of_range(tmp_path):
     def mut(js, b):
         js["animations"][0]["channels"][0]["target"]["node"] = 99
 
-    expect_error(rig_file(tmp_path, "tnode", mut, anim_interpolation="LINEAR"), "animations[0]")
+    expect_error(rig_file(tmp_path, "tnode", mut, anim_interpolation="LINEAR"), "animations[0]", clip=BEND_CLIP)
 
 
 def test_weights_count_differs_from_positions(tmp_path):

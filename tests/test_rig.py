@@ -451,7 +451,7 @@ def test_normalized_int16_strided_positions(tmp_path):
 
 
 def test_many_joints_load(tmp_path):
-    rig = load_rig(make_rig_gltf(tmp_path / "many", n_joints=1500, rings_per_joint=1))
+    rig = load_rig(make_rig_gltf(tmp_path / "many", n_joints=1500, rings_per_joint=1), max_joints=1500)
     assert rig.num_joints == 1500
     assert rig.joint_parent[0] == -1 and np.all(rig.joint_parent[1:] == np.arange(1499))
     assert rig.primitives[0].joints.max() == 1499
