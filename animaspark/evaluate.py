@@ -66,6 +66,15 @@ def planar_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, camera:
     return out
 
 
+def score_joints(rig, joints: np.ndarray) -> np.ndarray:
+    """(J,) bool over the drawn joints `joints` (rig indices): those that move vertices (weight > 0)
+    and their ancestors. IK targets, poles and control joints that deform nothing do not count."""
+    from .render import drawn_joints
+
+    deform = set(drawn_joints(rig, "deform")[0].tolist())
+    return np.array([int(j) in deform for j in joints], dtype=bool)
+
+
 def _depth(parents: np.ndarray, j: int) -> int:
     d = 0
     while parents[j] >= 0:
