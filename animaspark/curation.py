@@ -13,11 +13,13 @@ a rerun skips ids already recorded and drops a torn last line. `run_curation(cfg
 from __future__ import annotations
 
 import base64
+import contextlib
 import csv
 import hashlib
 import http.client
 import json
 import logging
+import math
 import os
 import random
 import re
@@ -25,6 +27,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,7 +141,9 @@ def plan(cfg: dict, pool: dict[str, list[dict]] | None = None) -> tuple[list[Job
     want_c = list(cur.get("categories") or [])
     for w in want_m:
         if w not in motions:
-            raise AnimaSparkError("config", "curation.motions", f"unknown motion {w!r}; expected one of {list(motions)}")
+            raise AnimaSparkError(
+                "config", "curation.motions", f"unknown motion {w!r}; expected one of {list(motions)}"
+            )
     for w in want_c:
         if w not in cats:
             raise AnimaSparkError("config", "curation.categories", f"unknown category {w!r}; expected one of {cats}")
@@ -170,7 +175,7 @@ def plan(cfg: dict, pool: dict[str, list[dict]] | None = None) -> tuple[list[Job
 class Manifest:
     """Append-only JSONL; one os.write + fsync per record. Reopening drops a torn last line."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, repair: bool = True):
         self.path = Path(path)
         self.root = self.path.parent.resolve()
         self.lock = threading.Lock()
@@ -179,9 +184,10 @@ class Manifest:
             data = self.path.read_bytes()
             if data and not data.endswith(b"\n"):  # killed mid-write: the torn line is not a record
                 cut = data.rfind(b"\n") + 1
-                with open(self.path, "r+b") as f:
-                    f.truncate(cut)
-                    os.fsync(f.fileno())
+                if repair:  # only the writer (it holds manifest_lock) cuts it off
+                    with open(self.path, "r+b") as f:
+                        f.truncate(cut)
+                        os.fsync(f.fileno())
                 data = data[:cut]
             for raw in data.decode("utf-8").splitlines():
                 if raw.strip():
@@ -218,6 +224,62 @@ class Manifest:
         return True
 
 
+def lock_path(manifest: Path) -> Path:
+    return manifest.with_name(f".{manifest.name}.lock")
+
+
+@contextlib.contextmanager
+def manifest_lock(manifest: Path) -> Iterator[None]:
+    """An exclusive, non-blocking lock on `manifest` (flock on a hidden .lock file beside it, holding the pid): a
+    second writer (a requeued job, another shell) refuses in one line instead of doubling records. The kernel
+    drops the lock when the holder exits, however it dies."""
+    manifest = Path(manifest)
+    manifest.parent.mkdir(parents=True, exist_ok=True)
+    path = lock_path(manifest)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - no flock on this platform: no lock
+            yield
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise AnimaSparkError(manifest, "curation.root", f"another curate.py (pid {holder}) is writing this "
+                                  "manifest; wait for it to finish, or use another curation.root or curation.shard"
+                                  ) from None  # fmt: skip
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            yield
+        finally:
+            os.ftruncate(fd, 0)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def clip_length(cur: dict) -> tuple[int, float]:
+    """(frames, fps) asked of the teacher: curation.num_frames / curation.fps, each null = the student's (the
+    Wan2.2 variant train_lora.py will train: 5B 121 at 24 fps, A14B 81 at 16, tiny 9 at 16), so the curated clips
+    fill the student's frame bucket at its frame rate."""
+    from .wan import PRESETS
+
+    student = str(cur.get("student") or "wan22_ti2v_5b")
+    if student not in PRESETS:
+        raise AnimaSparkError("config", "curation.student", f"expected one of {', '.join(PRESETS)}, got {student!r}")
+    nf = cur.get("num_frames")
+    fps = cur.get("fps")
+    nf = int(PRESETS[student]["num_frames"] if nf is None else nf)
+    fps = float(PRESETS[student]["fps"] if fps is None else fps)
+    if nf < 2 or not fps > 0:
+        raise AnimaSparkError("config", "curation.num_frames", f"expected at least 2 frames at a positive fps, got "
+                              f"{nf} at {fps}")  # fmt: skip
+    return nf, fps
+
+
 def _default(o: Any) -> Any:
     if isinstance(o, (np.floating, np.integer, np.bool_)):
         return o.item()
@@ -232,14 +294,18 @@ def merge(root: str | Path, out: str = "manifest.jsonl") -> dict:
     files = sorted(root.glob("manifest.shard-*.jsonl"))
     if not files:
         raise AnimaSparkError(root, None, "no manifest.shard-*.jsonl to merge")
-    target = Manifest(root / out)
+    with manifest_lock(root / out):
+        return _merge(root, files, Manifest(root / out))
+
+
+def _merge(root: Path, files: list[Path], target: Manifest) -> dict:
     def key(r: dict):  # the same content asked for with the same prompt is the same training clip
         return (r.get("sha256"), r.get("prompt")) if r.get("sha256") else None
 
     seen = {key(r) for r in target.records.values()} - {None}
     added = dup = 0
     for f in files:
-        for rec in Manifest(f).records.values():
+        for rec in Manifest(f, repair=False).records.values():  # a shard may still be writing its file
             if key(rec) in seen or not target.append(rec):
                 dup += 1
                 continue
@@ -261,16 +327,52 @@ class TeacherClip:
     info: dict = field(default_factory=dict)
 
 
+PROTOCOLS = ("ark", "generic")
+ARK_TASKS = "/api/v3/contents/generations/tasks"
+ARK_RATIOS = {"16:9": 16 / 9, "4:3": 4 / 3, "1:1": 1.0, "3:4": 3 / 4, "9:16": 9 / 16, "21:9": 21 / 9}
+ARK_DONE = ("succeeded", "failed", "cancelled", "expired")
+
+
 class SeedanceClient:
     """Hosted image-to-video: submit, poll, download; retries with exponential backoff + jitter on 429/5xx,
-    timeouts and malformed replies; a shared rate limit and concurrency limit; a running cost estimate."""
+    timeouts and malformed replies; a shared rate limit and concurrency limit; a running cost.
+
+    protocol ark (default): Seedance on Volcengine Ark / BytePlus ModelArk, an async task API.
+        POST {base}/api/v3/contents/generations/tasks  {"model", "content": [{"type": "text", "text": "<prompt>
+             --ratio 16:9 --dur 5 ..."}, {"type": "image_url", "image_url": {"url": "data:image/png;base64,..."},
+             "role": "first_frame"}]}  (params_as=fields: ratio, duration, ... as body fields, for newer models)
+             -> {"id": "cgt-..."}
+        GET  {base}/api/v3/contents/generations/tasks/{id} -> {"status": queued | running | succeeded | failed |
+             cancelled, "content": {"video_url"}, "usage": {"completion_tokens", "total_tokens"}, "error"}
+        Authorization: Bearer <key>; video_url expires after about a day, so it is downloaded at once.
+    protocol generic: POST {base}/v1/videos {model, prompt, image (PNG base64), seed, num_frames, fps} -> {"id"};
+        GET {base}/v1/videos/{id} -> {"status", "video_url"}, for services that speak that."""
 
     def __init__(self, cfg: dict, sleep=time.sleep):
+        self.protocol = str(cfg.get("protocol", "ark"))
+        if self.protocol not in PROTOCOLS:
+            raise AnimaSparkError("config", "teacher.protocol", f"expected ark or generic, got {self.protocol!r}")
         self.base = str(cfg.get("base_url", "")).rstrip("/")
         if not self.base:
             raise AnimaSparkError("config", "teacher.base_url", "expected the service's base URL")
+        if self.protocol == "ark" and self.base.endswith("/api/v3"):  # the SDKs' base URL form: the same service
+            self.base = self.base[: -len("/api/v3")]
         self.model = str(cfg.get("model", ""))
-        self.key = str(cfg.get("api_key") or os.environ.get(str(cfg.get("api_key_env", "")), "") or "")
+        if not self.model:
+            raise AnimaSparkError("config", "teacher.model", "expected the service's model id (e.g. "
+                                  "seedance-1-0-pro-250528 on BytePlus ModelArk)")  # fmt: skip
+        env = str(cfg.get("api_key_env", "") or "")
+        self.key = str(cfg.get("api_key") or os.environ.get(env, "") or "")
+        if self.protocol == "ark" and not self.key:
+            raise AnimaSparkError("config", "teacher.api_key_env", f"expected the API key in the environment "
+                                  f"variable {env or '(unset)'} (or teacher.api_key); Ark refuses calls without one")  # fmt: skip
+        self.params_as = str(cfg.get("params_as", "text"))
+        if self.params_as not in ("text", "fields"):
+            raise AnimaSparkError("config", "teacher.params_as", f"expected text or fields, got {self.params_as!r}")
+        self.resolution = str(cfg.get("resolution", "480p"))
+        self.camera_fixed = bool(cfg.get("camera_fixed", True))
+        self.watermark = bool(cfg.get("watermark", False))
+        self.duration = float(cfg.get("duration_s", 0) or 0)
         self.timeout = float(cfg.get("timeout_s", 60.0))
         self.poll = float(cfg.get("poll_interval_s", 2.0))
         self.max_wait = float(cfg.get("max_wait_s", 900.0))
@@ -281,8 +383,11 @@ class SeedanceClient:
         self.min_interval = 60.0 / rpm if rpm > 0 else 0.0
         self.sem = threading.Semaphore(max(1, int(cfg.get("concurrency", 4))))
         self.cost_per_second = float(cfg.get("cost_per_second", 0.0))
+        self.usd_per_million_tokens = float(cfg.get("usd_per_million_tokens", 0.0) or 0.0)
         self.cost = 0.0
         self.requests = 0
+        self.reached = 0  # submits the service accepted (a task id came back)
+        self.tokens = 0
         self._lock = threading.Lock()
         self._next = 0.0
         self._sleep = sleep
@@ -341,33 +446,65 @@ class SeedanceClient:
                 continue
         raise TeacherError(f"{method} {url}: gave up after {self.retries + 1} tries ({last})")
 
+    def duration_for(self, num_frames: int, fps: float) -> int:
+        """Seconds of video to ask for: teacher.duration_s, else the curation's length (num_frames / fps)."""
+        return max(1, round(self.duration if self.duration > 0 else num_frames / fps))
+
+    def _ark_body(self, png: bytes, prompt: str, seed: int, width: int, height: int, seconds: int) -> dict:
+        ratio = min(ARK_RATIOS, key=lambda k: abs(math.log(ARK_RATIOS[k] * height / width)))
+        params = {"ratio": ratio, "duration": seconds, "resolution": self.resolution, "seed": int(seed),
+                  "camera_fixed": self.camera_fixed, "watermark": self.watermark}  # fmt: skip
+        image = {"type": "image_url", "image_url": {"url": "data:image/png;base64," + base64.b64encode(png).decode()},
+                 "role": "first_frame"}  # fmt: skip
+        if self.params_as == "fields":
+            return {"model": self.model, "content": [{"type": "text", "text": prompt}, image], **params}
+        flags = {"ratio": "ratio", "duration": "dur", "resolution": "resolution", "seed": "seed",
+                 "camera_fixed": "camerafixed", "watermark": "watermark"}  # fmt: skip
+        text = prompt + "".join(f" --{flags[k]} {str(v).lower() if isinstance(v, bool) else v}"
+                                for k, v in params.items())  # fmt: skip
+        return {"model": self.model, "content": [{"type": "text", "text": text}, image]}
+
     def generate_to(self, image: np.ndarray, prompt: str, seed: int, num_frames: int, fps: float, dest: Path) -> dict:
-        """Submit, poll, download into dest (temp name, renamed only when complete and decodable)."""
+        """Submit, poll, download into dest (temp name, renamed only when complete and decodable). Returns
+        {"task", "usage", "bytes", "protocol"}."""
         import cv2
 
         ok, png = cv2.imencode(".png", np.ascontiguousarray(image[..., ::-1]))
-        body = {"model": self.model, "prompt": prompt, "image": base64.b64encode(png.tobytes()).decode(),
-                "seed": int(seed), "num_frames": int(num_frames), "fps": float(fps)}  # fmt: skip
-        sub = self._request("POST", f"{self.base}/v1/videos", body)
+        seconds = self.duration_for(num_frames, fps)
+        if self.protocol == "ark":
+            body = self._ark_body(png.tobytes(), prompt, seed, image.shape[1], image.shape[0], seconds)
+            tasks = self.base + ARK_TASKS
+        else:
+            body = {"model": self.model, "prompt": prompt, "image": base64.b64encode(png.tobytes()).decode(),
+                    "seed": int(seed), "num_frames": int(num_frames), "fps": float(fps)}  # fmt: skip
+            tasks = self.base + "/v1/videos"
+        sub = self._request("POST", tasks, body)
         task = sub.get("id")
         if not isinstance(task, str) or not task:
             raise TeacherError(f"submit: no task id in reply {sub!r}"[:200])
+        with self._lock:
+            self.reached += 1
         t0 = time.monotonic()
         while True:
-            st = self._request("GET", f"{self.base}/v1/videos/{task}")
+            st = self._request("GET", f"{tasks}/{task}")
             status = st.get("status")
             if status == "succeeded":
                 break
-            if status == "failed":
-                raise TeacherError(f"task {task} failed: {st.get('error', '')}")
+            if status in ARK_DONE:
+                err = st.get("error")
+                if isinstance(err, dict):
+                    err = f"{err.get('code', '')}: {err.get('message', '')}".strip(": ")
+                raise TeacherError(f"task {task} {status}: {err or 'no error given'}"[:300])
             if time.monotonic() - t0 > self.max_wait:
-                raise TeacherError(f"task {task} not done after {self.max_wait:g} s")
+                raise TeacherError(f"task {task} not done after {self.max_wait:g} s (status {status!r})")
             self._sleep(self.poll)
-        url = st.get("video_url")
+        content = st.get("content") if self.protocol == "ark" else st
+        url = content.get("video_url") if isinstance(content, dict) else None
         if not isinstance(url, str) or not url:
-            raise TeacherError(f"task {task}: no video_url")
+            raise TeacherError(f"task {task}: succeeded without a video_url")
         if url.startswith("/"):
             url = self.base + url
+        usage = st.get("usage") if isinstance(st.get("usage"), dict) else {}
         last = ""
         for _ in range(self.retries + 1):
             data = self._request("GET", url, raw=True)
@@ -383,13 +520,18 @@ class SeedanceClient:
             except _Undecodable as e:
                 last = str(e)
                 continue
+            tokens = int(usage.get("completion_tokens") or 0)
             with self._lock:
-                self.cost += self.cost_per_second * num_frames / fps
-            return {"task": task, "bytes": len(data)}
+                self.tokens += tokens
+                if self.usd_per_million_tokens > 0 and tokens:
+                    self.cost += tokens / 1e6 * self.usd_per_million_tokens
+                else:
+                    self.cost += self.cost_per_second * seconds
+            return {"task": task, "usage": usage, "bytes": len(data), "protocol": self.protocol}
         raise TeacherError(f"download {url}: not a decodable video after {self.retries + 1} tries ({last})")
 
     def estimate(self, n: int, num_frames: int, fps: float) -> float:
-        return n * self.cost_per_second * num_frames / fps
+        return n * self.cost_per_second * self.duration_for(num_frames, fps)
 
 
 class _Undecodable(TeacherError):
@@ -398,7 +540,8 @@ class _Undecodable(TeacherError):
 
 def teacher_cost(tcfg: dict, n: int, num_frames: int, fps: float) -> float:
     if tcfg.get("name") == "seedance":
-        return n * float(tcfg.get("cost_per_second", 0.0)) * num_frames / fps
+        seconds = float(tcfg.get("duration_s", 0) or 0) or num_frames / fps
+        return n * float(tcfg.get("cost_per_second", 0.0)) * max(1, round(seconds))
     return n * float(tcfg.get("cost_per_clip", 0.0))
 
 
@@ -427,8 +570,8 @@ def run_config(cfg: dict, job: Job):
 
     cur = cfg.get("curation", {})
     tcfg = cfg.get("teacher", {})
-    video = {"backend": "synthetic", "num_frames": int(cur.get("num_frames", 17)), "fps": float(cur.get("fps", 16.0)),
-             "motion": job.motion.base}  # fmt: skip
+    nf, fps = clip_length(cur)
+    video = {"backend": "synthetic", "num_frames": nf, "fps": fps, "motion": job.motion.base}
     model = {k: job.asset[k] for k in ("name", "path", "category", "base_pose", "up", "forward") if k in job.asset}
     d = {"model": model, "camera": {**(cfg.get("camera") or {}), "view": job.motion.view},
          "render": {**(cfg.get("render") or {}), "width": int(cur.get("width", 832)),
@@ -573,15 +716,16 @@ def run_curation(cfg: dict, run_dir: str | Path) -> dict:
         jobs, pairs, info = _import_plan(cfg)
     else:
         jobs, pairs, info = plan(cfg)
-    nf, fps = int(cur.get("num_frames", 17)), float(cur.get("fps", 16.0))
+    nf, fps = clip_length(cur)
     mpath = _manifest_path(root, cur.get("shard", ""))
-    done = Manifest(mpath).records if mpath.exists() else {}
+    done = Manifest(mpath, repair=False).records if mpath.exists() else {}  # read only: another run may write
     todo = [j for j in jobs if j.id not in done]
     est = teacher_cost(tcfg, len(todo), nf, fps)
     summary = {"teacher": name, "root": str(root), "manifest": str(mpath), "shard": info["shard"],
                "pairs": info["pairs"], "pairs_runnable": info["pairs_runnable"],
                "pairs_without_asset": len(info["pairs_without_asset"]), "jobs": len(jobs), "already_recorded":
-               len(jobs) - len(todo), "to_request": len(todo), "cost_estimate_usd": round(est, 4)}  # fmt: skip
+               len(jobs) - len(todo), "to_request": len(todo), "num_frames": nf, "fps": fps,
+               "student": cur.get("student") or "", "cost_estimate_usd": round(est, 4)}  # fmt: skip
     if cur.get("dry_run"):
         print("dry run: plan (no teacher called)")
         for k, v in summary.items():
@@ -591,17 +735,20 @@ def run_curation(cfg: dict, run_dir: str | Path) -> dict:
         if len(todo) > 20:
             print(f"  ... and {len(todo) - 20} more")
         return summary
-    man = Manifest(mpath)
-    stats = _execute(cfg, todo, man, root)
-    summary.update(stats)
-    if cur.get("coverage", True):
-        target = int(cur.get("target_per_pair", 0) or 0) or int(cur.get("clips_per_pair", 1)) * int(
-            cur.get("assets_per_pair", 1))  # fmt: skip
-        write_coverage(root, list(man.records.values()), pairs, target, info["pairs_without_asset"],
-                       _suffix(cur.get("shard", "")))  # fmt: skip
-    log.info("curation: %d accepted, %d rejected, %d failed; manifest %s", stats["accepted"], stats["rejected"],
-             stats["failed"], mpath)  # fmt: skip
-    write_json(root / f"curation_report{_suffix(cur.get('shard', ''))}.json", summary)
+    with manifest_lock(mpath):  # one writer per manifest: a second run on the same root refuses in one line
+        man = Manifest(mpath)
+        todo = [j for j in jobs if j.id not in man.records]
+        summary.update(already_recorded=len(jobs) - len(todo), to_request=len(todo))
+        stats = _execute(cfg, todo, man, root)
+        summary.update(stats)
+        if cur.get("coverage", True):
+            target = int(cur.get("target_per_pair", 0) or 0) or int(cur.get("clips_per_pair", 1)) * int(
+                cur.get("assets_per_pair", 1))  # fmt: skip
+            write_coverage(root, list(man.records.values()), pairs, target, info["pairs_without_asset"],
+                           _suffix(cur.get("shard", "")))  # fmt: skip
+        log.info("curation: %d accepted, %d rejected, %d failed; manifest %s", stats["accepted"], stats["rejected"],
+                 stats["failed"], mpath)  # fmt: skip
+        write_json(root / f"curation_report{_suffix(cur.get('shard', ''))}.json", summary)
     return summary
 
 
@@ -643,11 +790,12 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
 
     cur, tcfg = cfg.get("curation", {}), dict(cfg.get("teacher") or {})
     name = tcfg["name"]
-    nf, fps = int(cur.get("num_frames", 17)), float(cur.get("fps", 16.0))
+    nf, fps = clip_length(cur)
     client = SeedanceClient(tcfg) if name == "seedance" else None
+    asked = 0  # jobs handed to the hosted teacher
     threaded = name in ("seedance", "import")
     workers = max(1, int(cur.get("workers", 4)))
-    stats = {"accepted": 0, "rejected": 0, "failed": 0, "failures": []}
+    stats: dict[str, Any] = {"accepted": 0, "rejected": 0, "failed": 0, "failures": []}
     rigs: dict[str, Any] = {}
     clips = root / "clips"
     clips.mkdir(parents=True, exist_ok=True)
@@ -658,9 +806,12 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
     pending: dict[Future, tuple] = {}
 
     def finish(job: Job, rc, rig, cond_image, meta, result) -> None:
+        teacher_info: dict = {}
         try:
             if isinstance(result, BaseException):
                 raise result
+            if isinstance(result, tuple):  # the hosted teacher: (file, {"task", "usage", ...})
+                result, teacher_info = result
             video_rel = f"clips/{job.id}.mp4"
             if not isinstance(result, Path):  # generated here: score what is stored (the decoded mp4)
                 write_video(root / video_rel, result.frames, result.fps)
@@ -676,6 +827,8 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
             stats["failed"] += 1
             stats["failures"].append(f"{job.id}: {e}")
             log.warning("clip %s: not recorded (%s)", job.id, e)
+            for ext in (".mp4", ".png", ".render.json"):  # this job's files: not recorded, so not kept either
+                (clips / f"{job.id}{ext}").unlink(missing_ok=True)
             return
         rec = {"id": job.id, "video": video_rel, "image": f"clips/{job.id}.png", "render": f"clips/{job.id}.render.json",
                "prompt": job.prompt, "motion": job.motion.name, "base_motion": job.motion.base, "category": job.category,
@@ -683,6 +836,9 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
                "frames": int(len(frames)), "fps": float(vfps), "sha256": sha256_file(root / video_rel),
                "scores": filt["scores"], "values": filt["values"], "passed": filt["passed"],
                "accepted": filt["accepted"], "reasons": filt["reasons"]}  # fmt: skip
+        if teacher_info:
+            rec.update(teacher_task=teacher_info.get("task"), teacher_usage=teacher_info.get("usage") or {},
+                       teacher_model=client.model if client is not None else "")  # fmt: skip
         if man.append(rec):
             stats["accepted" if rec["accepted"] else "rejected"] += 1
             log.info("clip %s: %s%s%s", job.id, "accepted" if rec["accepted"] else "rejected",
@@ -733,6 +889,7 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
                 else:
                     fut = pool.submit(_seedance_clip, client, cond.image.copy(), job, nf, fps, dest)  # type: ignore
                     pending[fut] = args
+                    asked += 1
             finally:
                 cond.renderer.close()
             drain(workers * 2)
@@ -743,12 +900,16 @@ def _execute(cfg: dict, jobs: list[Job], man: Manifest, root: Path) -> dict:
     if client is not None:
         stats["cost_usd"] = round(client.cost, 4)
         stats["requests"] = client.requests
+        stats["tokens"] = client.tokens
+        if asked and client.reached == 0:  # wrong URL, bad key, wrong model: nothing to resume, say so and stop
+            first = stats["failures"][0].split(": ", 1)[-1] if stats["failures"] else "no reply"
+            raise AnimaSparkError("teacher", "teacher.base_url", f"no job reached the teacher ({asked} asked, "
+                                  f"{stats['failed']} failed); first error: {first}")  # fmt: skip
     return stats
 
 
-def _seedance_clip(client: SeedanceClient, image, job: Job, nf: int, fps: float, dest: Path) -> Path:
-    client.generate_to(image, job.prompt, job.seed, nf, fps, dest)
-    return dest
+def _seedance_clip(client: SeedanceClient, image, job: Job, nf: int, fps: float, dest: Path) -> tuple[Path, dict]:
+    return dest, client.generate_to(image, job.prompt, job.seed, nf, fps, dest)
 
 
 def _import_clip(src: Path, dest: Path) -> Path:

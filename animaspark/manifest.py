@@ -5,7 +5,8 @@
 
 id, video and prompt are required; image (png) defaults to frame 0 of the video; accepted (absent = true)
 drops the clips the teacher filter rejected; render (a render.json, optional) lets the validation pass run
-the tracking checks on what the model generates from this record. Paths are relative to the manifest's
+the tracking checks on what the model generates from this record; frames and fps (optional, written by
+data_curation/curate.py from the decoded clip) let `train_lora.py train.dry_run=true` plan without decoding. Paths are relative to the manifest's
 folder and may not leave it (no absolute paths, no `..` escaping it).
 """
 
@@ -26,6 +27,8 @@ class Clip:
     image: Path | None = None
     render: Path | None = None
     line: int = 0
+    frames: int | None = None  # the record's frame count and rate (the decoded file is the truth when training)
+    fps: float | None = None
 
 
 def _inside(root: Path, rel: object, where: str, path: Path) -> Path:
@@ -81,5 +84,11 @@ def read_manifest(path: str | Path, field: str = "data.manifest", require_video:
         if video is None and image is None:
             raise AnimaSparkError(path, where, "expected a video or an image")
         render = _inside(root, rec["render"], f"{where}: render", path) if rec.get("render") is not None else None
-        clips.append(Clip(cid, video, prompt.strip(), image, render, n))  # type: ignore[arg-type]
+        frames, fps = rec.get("frames"), rec.get("fps")
+        if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+            raise AnimaSparkError(path, f"{where}: frames", f"expected a positive frame count, got {frames!r}")
+        if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < 1e4):
+            raise AnimaSparkError(path, f"{where}: fps", f"expected a positive frame rate, got {fps!r}")
+        clips.append(Clip(cid, video, prompt.strip(), image, render, n, frames,  # type: ignore[arg-type]
+                          float(fps) if fps is not None else None))  # fmt: skip
     return clips

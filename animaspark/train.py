@@ -88,6 +88,7 @@ Time-limited jobs: train.stop_at=K stops after step K with a checkpoint and no f
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -102,12 +103,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .config import from_dict
-from .errors import AnimaSparkError
+from .errors import AnimaSparkError, warn
 from .io import atomic_path
 from .manifest import Clip, read_manifest
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
+    from collections.abc import Callable, Iterator
 
     import torch
 
@@ -118,7 +119,8 @@ EXPERTS = ("both", "high", "low")
 SCHEDULES = ("constant", "cosine")
 ATTN_TARGETS = ["to_q", "to_k", "to_v", "to_out.0"]
 FFN_TARGETS = ["ffn.net.0.proj", "ffn.net.2"]
-CACHE_VERSION = "1"
+TINY_BOUNDARY, A14B_BOUNDARY = 0.9, 0.9  # boundary_ratio of the tiny a14b layout and of Wan2.2 I2V-A14B
+CACHE_VERSION = "2"  # 2: frames resampled to target_fps before bucketing
 
 
 # --------------------------------------------------------------------------- config
@@ -170,13 +172,16 @@ class TrainCfg:
     gradient_checkpointing: bool = False
     log_every: int = 1
     stop_at: int = 0  # stop after this step (checkpoint, no final LoRA), as a preempted job would; 0 = max_steps
+    dry_run: bool = False  # print the plan (buckets, skips, steps, expert shares, memory/time estimate); no weights
 
 
 @dataclass
 class DataCfg:
     manifest: str = ""
     sizes: list[list[int]] = field(default_factory=list)  # [W, H] resolution buckets; [] = the variant's size
-    frames: list[int] = field(default_factory=list)  # frame-count buckets (4k + 1); [] = the variant's count
+    # frame-count buckets (4k + 1); [] = auto: the variant's count, or the longest 4k + 1 a shorter clip can fill
+    frames: list[int] = field(default_factory=list)
+    fps: float = 0.0  # clips are resampled to this frame rate first; 0 = the variant's (5B 24, A14B 16, tiny 16)
     frame_stride: int = 1
     prompt_template: str = "{prompt}"  # "" = the video model's own (wan.MULTILAYER_TEMPLATE)
     cache_dir: str = ""  # "" = <manifest folder>/.latent_cache
@@ -246,12 +251,13 @@ def parse_train_config(cfg: dict[str, Any]) -> TrainConfig:
     wc = wan_config(tc)
     if not tc.data.sizes:  # the variant's own size (tiny 64x64, 5B 1280x704, A14B 832x480)
         tc.data.sizes = [[wc.width, wc.height]]
-    if not tc.data.frames:
-        tc.data.frames = [wc.num_frames]
     m = size_multiple(wc)
     if any(len(s) != 2 or min(s) < m or s[0] % m or s[1] % m for s in tc.data.sizes):
         raise AnimaSparkError("config", "data.sizes", f"expected a list of [W, H], multiples of {m} for {tc.variant}"
                               f", got {tc.data.sizes}")  # fmt: skip
+    if tc.data.fps < 0:
+        raise AnimaSparkError("config", "data.fps", f"expected a frame rate > 0, or 0 for the variant's, got "
+                              f"{tc.data.fps}")  # fmt: skip
     if any(t < 1 or (t - 1) % 4 for t in tc.data.frames):
         raise AnimaSparkError("config", "data.frames", f"expected frame counts 4k + 1, got {tc.data.frames}")
     if tc.data.prompt_template and "{prompt}" not in tc.data.prompt_template:
@@ -301,13 +307,42 @@ def expert_range(tc: TrainConfig, boundary: float) -> tuple[float, float]:
 # --------------------------------------------------------------------------- cache
 
 
+MIN_AUTO_FRAMES = 5  # auto buckets: at least two latent frames (the image frame and one of motion)
+
+
+def target_fps(tc: TrainConfig) -> float:
+    """The frame rate clips are resampled to before bucketing: data.fps, or the variant's (the rate it infers at)."""
+    return float(tc.data.fps) if tc.data.fps > 0 else float(wan_config(tc).fps)
+
+
+def resample_indices(n: int, src_fps: float, dst_fps: float) -> np.ndarray:
+    """Indices of the source frames nearest to the times k / dst_fps, k = 0, 1, ... within the clip's duration
+    ((n - 1) / src_fps). Equal rates (within 0.5 %) keep every frame."""
+    if n < 1 or src_fps <= 0 or abs(src_fps / dst_fps - 1) < 5e-3:
+        return np.arange(max(n, 0))
+    duration = (n - 1) / src_fps
+    k = np.arange(int(math.floor(duration * dst_fps + 1e-6)) + 1)
+    return np.minimum(np.rint(k * src_fps / dst_fps).astype(int), n - 1)
+
+
 def _bucket(tc: TrainConfig, width: int, height: int, n_frames: int) -> tuple[int, int, int] | None:
-    """The resolution bucket nearest the clip's aspect ratio and the longest frame bucket it can fill."""
+    """The resolution bucket nearest the clip's aspect ratio and the longest frame bucket it can fill (n_frames:
+    after resampling to target_fps). data.frames = [] (auto): the variant's count, or for a shorter clip the
+    longest 4k + 1 it fills (at least MIN_AUTO_FRAMES)."""
     ar = math.log(width / height)
     w, h = min(tc.data.sizes, key=lambda s: abs(math.log(s[0] / s[1]) - ar))
     usable = (n_frames - 1) // tc.data.frame_stride + 1
-    fits = [t for t in tc.data.frames if t <= usable]
-    return (int(w), int(h), max(fits)) if fits else None
+    if tc.data.frames:
+        fits = [t for t in tc.data.frames if t <= usable]
+        return (int(w), int(h), max(fits)) if fits else None
+    t = min(wan_config(tc).num_frames, 4 * ((usable - 1) // 4) + 1)
+    return (int(w), int(h), t) if t >= MIN_AUTO_FRAMES else None
+
+
+def _too_short(tc: TrainConfig, n: int) -> str:
+    least = min(tc.data.frames) if tc.data.frames else MIN_AUTO_FRAMES
+    stride = f" with data.frame_stride={tc.data.frame_stride}" if tc.data.frame_stride > 1 else ""
+    return f"has {n} frames at {target_fps(tc):g} fps{stride}, fewer than the smallest bucket {least}"
 
 
 def cache_key(video_bytes: bytes, image_bytes: bytes, text: str, tc: TrainConfig, bucket: tuple[int, int, int]) -> str:
@@ -315,7 +350,7 @@ def cache_key(video_bytes: bytes, image_bytes: bytes, text: str, tc: TrainConfig
     h.update(hashlib.sha256(video_bytes).digest())
     h.update(hashlib.sha256(image_bytes).digest())
     model = f"tiny:{tc.tiny_kind}" if tc.variant == "tiny" else f"{tc.variant}:{tc.weights or tc.model_id}"
-    h.update(json.dumps([CACHE_VERSION, text, model, list(bucket), tc.data.frame_stride]).encode())
+    h.update(json.dumps([CACHE_VERSION, text, model, list(bucket), tc.data.frame_stride, target_fps(tc)]).encode())
     return h.hexdigest()[:32]
 
 
@@ -338,19 +373,21 @@ def _first_line(text: str) -> str:
 
 
 def _load_clip(clip: Clip, tc: TrainConfig) -> str | tuple:
-    """(video T H W 3 letterboxed, image H W 3 letterboxed, bucket, video bytes, image bytes) or a reason to skip."""
+    """(video T H W 3 letterboxed, image H W 3 letterboxed, bucket, video bytes, image bytes, source fps) or a
+    reason to skip. The frames are first resampled from the file's frame rate to target_fps."""
     from .io import read_png, read_video
     from .wan import letterbox
 
     try:
-        frames, _ = read_video(clip.video)
+        frames, fps = read_video(clip.video)
     except AnimaSparkError as e:
         return f"unreadable video {clip.video} ({_first_line(e.message)})"
     if frames.ndim != 4 or len(frames) < 1:
         return f"video {clip.video} has no frames"
+    frames = frames[resample_indices(len(frames), fps, target_fps(tc))]
     bucket = _bucket(tc, frames.shape[2], frames.shape[1], len(frames))
     if bucket is None:
-        return f"video {clip.video} has {len(frames)} frames, fewer than the smallest bucket {min(tc.data.frames)}"
+        return f"video {clip.video} {_too_short(tc, len(frames))}"
     w, h, t = bucket
     frames = frames[:: tc.data.frame_stride][:t]
     image_bytes = b""
@@ -363,7 +400,8 @@ def _load_clip(clip: Clip, tc: TrainConfig) -> str | tuple:
     else:
         image = frames[0]
     video = np.stack([letterbox(f, w, h)[0] for f in frames])
-    return video, letterbox(np.ascontiguousarray(image), w, h)[0], bucket, clip.video.read_bytes(), image_bytes
+    image = letterbox(np.ascontiguousarray(image), w, h)[0]
+    return video, image, bucket, clip.video.read_bytes(), image_bytes, float(fps)
 
 
 def encode_conditions(pipe: Any, video: np.ndarray | None, image: np.ndarray, text: str, num_frames: int,
@@ -401,13 +439,16 @@ def build_cache(pipe: Any, clips: list[Clip], tc: TrainConfig, cache_dir: Path, 
     cache_dir.mkdir(parents=True, exist_ok=True)
     samples: list[Sample] = []
     hits = encoded = skipped = 0
+    upsampled: list[float] = []
     for clip in clips:
         got = _load_clip(clip, tc)
         if isinstance(got, str):
             log.warning("skipping clip %r (manifest line %d): %s", clip.id, clip.line, got)
             skipped += 1
             continue
-        video, image, bucket, vbytes, ibytes = got
+        video, image, bucket, vbytes, ibytes, fps = got
+        if fps < target_fps(tc) * 0.995:
+            upsampled.append(fps)
         text = _prompt_text(tc, clip.prompt)
         path = cache_dir / f"{cache_key(vbytes, ibytes, text, tc, bucket)}.safetensors"
         if path.is_file() and _cache_ok(path):
@@ -421,6 +462,10 @@ def build_cache(pipe: Any, clips: list[Clip], tc: TrainConfig, cache_dir: Path, 
             encoded += 1
         samples.append(Sample(clip.id, bucket, path))
     log.info("latent cache %s: %d reused, %d encoded, %d skipped", cache_dir, hits, encoded, skipped)
+    if upsampled:
+        warn(tc.data.manifest, "data.fps", f"{len(upsampled)} clips at {min(upsampled):g} fps were resampled up to "
+             f"{target_fps(tc):g} fps by repeating frames (curate at the student's frame rate: "
+             f"curation.student={tc.variant})")  # fmt: skip
     if not samples:
         raise AnimaSparkError(tc.data.manifest, "data.manifest", f"no usable clips ({len(clips)} accepted, "
                               f"{skipped} skipped)")  # fmt: skip
@@ -525,9 +570,10 @@ def _lora_state(transformer: Any, state: dict) -> dict:
 
 
 def save_final_lora(pipe: Any, experts: dict[str, Any], states: dict[str, dict], run_dir: Path,
-                    tc: TrainConfig) -> list[Path]:  # fmt: skip
+                    tc: TrainConfig, samples: dict[str, int] | None = None) -> list[Path]:  # fmt: skip
     """DIR/lora (transformer, or the only expert trained) and DIR/lora_low (A14B transformer_2 when both)."""
     from .io import write_json
+    from .wan import LORA_INFO, lora_metadata
 
     out = []
     names = list(experts)
@@ -536,13 +582,15 @@ def save_final_lora(pipe: Any, experts: dict[str, Any], states: dict[str, dict],
         folder = run_dir / sub
         folder.mkdir(parents=True, exist_ok=True)
         module = experts[name]
-        metadata = module.peft_config["default"].to_dict()
+        metadata = lora_metadata(module.peft_config["default"])  # core fields: loadable by every peft we allow
         type(pipe).save_lora_weights(folder, transformer_lora_layers=_lora_state(module, states[name]),
                                      transformer_lora_adapter_metadata=metadata)  # fmt: skip
         target = "both" if not two_expert(tc) else ("high" if name == "transformer" else "low")
-        write_json(folder / "lora_info.json", {"component": name, "lora_target": target, "variant": tc.variant,
-                                               "tiny_kind": tc.tiny_kind, "rank": tc.lora.rank,
-                                               "alpha": tc.lora.alpha, "steps": tc.train.max_steps})  # fmt: skip
+        # video.lora_target=auto (the default) reads lora_target from here: this file goes into `component` only
+        write_json(folder / LORA_INFO, {"component": name, "lora_target": target, "variant": tc.variant,
+                                        "tiny_kind": tc.tiny_kind, "rank": tc.lora.rank, "alpha": tc.lora.alpha,
+                                        "steps": tc.train.max_steps, "file": "pytorch_lora_weights.safetensors",
+                                        "samples": (samples or {}).get(name)})  # fmt: skip
         out.append(folder / "pytorch_lora_weights.safetensors")
     return out
 
@@ -712,6 +760,7 @@ def validate(pipe: Any, tc: TrainConfig, val_clips: list[Clip], step: int, run_d
         if getattr(tc.val, k):
             setattr(wc, k, int(getattr(tc.val, k)))
     wc.prompt_template = tc.data.prompt_template or wc.prompt_template
+    wc.cpu_offload = False  # validation_placement decides where the parts sit while it generates
     rc = SimpleNamespace(tracker=from_dict(TrackerConfig, tc.val.tracker, "val.tracker"), progress=False)
     qc = from_dict(QualityConfig, tc.val.quality, "val.quality")
     out_dir = run_dir / "val" / f"step_{step:07d}"
@@ -789,8 +838,65 @@ def _flow_loss(model: Any, x0: torch.Tensor, cond: torch.Tensor, text: torch.Ten
     return err.sum() / (mask.sum() * x0.shape[1])
 
 
+@contextlib.contextmanager
+def validation_placement(pipe: Any, trained: list[Any], resident_off: list[Any], device: Any,
+                         offload: bool) -> Iterator[None]:  # fmt: skip
+    """Where the pipeline's parts sit while validation generates, and that training gets them back as they were.
+
+    offload=False: the parts parked on the CPU during training (text encoder, VAE, an expert not trained) come to
+    the device and go back after. offload=True (A14B on one GPU): diffusers' model offload only for validation; the
+    hooks are removed afterwards and the trained experts return to the device (the LoRA params keep their identity,
+    so the optimizer's references stay valid). Training itself never runs with offload hooks."""
+    for m in trained:
+        m.eval()
+    try:
+        if offload:
+            pipe.enable_model_cpu_offload(device=device)
+        else:
+            for m in resident_off:
+                m.to(device)
+        yield
+    finally:
+        if offload:
+            pipe.remove_all_hooks()
+            for m in resident_off:
+                m.to("cpu")
+            for m in trained:
+                m.to(device)
+        else:
+            for m in resident_off:
+                m.to("cpu")
+        if getattr(device, "type", str(device)) == "cuda":
+            import torch
+
+            torch.cuda.empty_cache()
+        for m in trained:
+            m.train()
+
+
+def has_offload_hooks(module: Any) -> bool:
+    """True when accelerate's offload hooks sit on `module` or any submodule (they move weights between devices)."""
+    return any(hasattr(m, "_hf_hook") for m in module.modules())
+
+
+def validation_offload(tc: TrainConfig, device: Any) -> bool:
+    """Validation generates with model offload where the variant's preset asks for it (A14B) on a GPU."""
+    return bool(wan_config(tc).cpu_offload) and getattr(device, "type", str(device)) == "cuda"
+
+
+def training_wan_config(tc: TrainConfig, device: Any, precision: str) -> Any:
+    """The WanConfig the pipeline is loaded with for training: never model offload (the A14B preset asks for it at
+    inference; under training its hooks would move the LoRA params and grads between devices)."""
+    wc = wan_config(tc)
+    wc.device = str(device)
+    wc.dtype = {"bf16": "bfloat16", "fp16": "float16"}.get(precision, "float32")
+    wc.cpu_offload = False
+    return wc
+
+
 def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
-    """Train the LoRA; writes DIR/lora/pytorch_lora_weights.safetensors, DIR/metrics.jsonl, DIR/checkpoints/."""
+    """Train the LoRA; writes DIR/lora/pytorch_lora_weights.safetensors, DIR/metrics.jsonl, DIR/checkpoints/.
+    train.dry_run: print the plan instead (no weights, no GPU) and return it."""
     tc = parse_train_config(cfg)
     run_dir = Path(run_dir)
     clips = read_manifest(tc.data.manifest, "data.manifest")
@@ -798,6 +904,8 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     if tc.val.every > 0 and not val_clips:
         raise AnimaSparkError("config", "val.manifest", "val.every > 0 needs a manifest of held-out prompts")
     wan_config(tc)  # a bad variant fails here, before torch is imported
+    if tc.train.dry_run:
+        return dry_run(tc, clips)
 
     import torch
 
@@ -807,10 +915,7 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     acc = _accelerator(tc)
     device = acc.device
-    wc = wan_config(tc)
-    wc.device = str(device)
-    wc.dtype = {"bf16": "bfloat16", "fp16": "float16"}.get(acc.mixed_precision, "float32")
-    pipe = load_pipeline(wc, use_cache=False)
+    pipe = load_pipeline(training_wan_config(tc, device, acc.mixed_precision), use_cache=False)
     ti2v = not two_expert(tc)
     if ti2v and not pipe.config.get("expand_timesteps"):
         raise AnimaSparkError("config", "variant", f"{tc.variant} weights lack expand_timesteps (the 5B layout)")
@@ -823,8 +928,7 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
 
     # ---- LoRA, optimizer, schedule
     boundary = float(pipe.config.get("boundary_ratio") or 0.0)
-    names = ["transformer"] if ti2v or tc.train.experts == "high" else (
-        ["transformer_2"] if tc.train.experts == "low" else ["transformer", "transformer_2"])  # fmt: skip
+    names = expert_names(tc)
     if len(names) > 1 and acc.num_processes > 1:
         raise AnimaSparkError("config", "train.experts", "both experts across several processes would desynchronise "
                               "DDP/FSDP (a step may route no sample to one expert): train one expert per run, "
@@ -839,22 +943,25 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
                 m.to("cpu")
                 parked.append(m)
     offload = [pipe.text_encoder, pipe.vae, *parked] if device.type == "cuda" else []
-    params = []
     for m in experts.values():
-        params += add_lora(m, tc)
+        add_lora(m, tc)
         if tc.train.gradient_checkpointing:
             m.enable_gradient_checkpointing()
         m.train()
-    optimizer = torch.optim.AdamW(params, lr=tc.optim.lr, betas=tuple(tc.optim.betas), eps=tc.optim.eps,
+    trainable = [p for m in experts.values() for p in m.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=tc.optim.lr, betas=tuple(tc.optim.betas), eps=tc.optim.eps,
                                   weight_decay=tc.optim.weight_decay)  # fmt: skip
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lr_lambda(tc))
     for m in offload:
         m.to("cpu")
     if device.type == "cuda":
         torch.cuda.empty_cache()
-    prepared = acc.prepare(*experts.values())
-    wrapped = dict(zip(names, prepared if len(names) > 1 else [prepared]))
-    optimizer = acc.prepare_optimizer(optimizer)
+    # model(s) and optimizer in ONE prepare call: FSDP2 replaces the parameters when it shards the model and
+    # re-points an optimizer prepared with it; one prepared apart would keep stepping the old tensors
+    *prepared, optimizer = acc.prepare(*experts.values(), optimizer)
+    wrapped = dict(zip(names, prepared))
+    params = [p for m in prepared for p in m.parameters() if p.requires_grad]  # what clip_grad_norm_ must see
+    val_offload = validation_offload(tc, device)
 
     start = 0
     ckpt = resolve_resume(tc.resume, run_dir)
@@ -867,12 +974,14 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     stream = BatchStream(samples, tc.train.batch_size, tc.train.seed)
     lo, hi = expert_range(tc, boundary)
     patch = tuple(pipe.transformer.config.patch_size)
+    infer_share = inference_shares(tc, boundary, pipe.scheduler) if two_expert(tc) else {}
     log.info("training %s (%s) on %d clips, %d steps from %d, experts %s, device %s, precision %s",
              tc.variant, tc.tiny_kind if tc.variant == "tiny" else "", len(samples), tc.train.max_steps, start,
              names, device, acc.mixed_precision)  # fmt: skip
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     last: dict[str, Any] = {}
+    seen = dict.fromkeys(names, 0)  # training samples each expert saw in this run
     end = min(tc.train.max_steps, tc.train.stop_at) if tc.train.stop_at > 0 else tc.train.max_steps
     for step in range(start + 1, end + 1):
         t0 = time.perf_counter()
@@ -906,6 +1015,8 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
                 total += float(loss.detach()) * len(idx) / (B * tc.train.grad_accum)
                 counts[n] += len(idx)
             n_samples += B
+        for n, c in counts.items():
+            seen[n] += c
         max_norm = tc.optim.max_grad_norm if tc.optim.max_grad_norm > 0 else float("inf")
         gnorm = acc.clip_grad_norm_(params, max_norm)
         lr = scheduler.get_last_lr()[0]
@@ -926,18 +1037,9 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
             row.update({f"samples/{n}": c for n, c in counts.items()})
         videos = None
         if tc.val.every > 0 and (step % tc.val.every == 0 or step == tc.train.max_steps) and acc.is_main_process:
-            for m in experts.values():
-                m.eval()
-            for m in offload:  # text encoder, VAE and a parked expert were moved off the GPU after the cache
-                m.to(device)
-            val_row, videos = validate(pipe, tc, val_clips, step, run_dir)
+            with validation_placement(pipe, list(experts.values()), offload, device, val_offload):
+                val_row, videos = validate(pipe, tc, val_clips, step, run_dir)
             row.update(val_row)
-            for m in offload:
-                m.to("cpu")
-            if offload:
-                torch.cuda.empty_cache()
-            for m in experts.values():
-                m.train()
         if step % tc.train.log_every == 0 or step == tc.train.max_steps or videos:
             metrics.log(row, videos)
         last = row
@@ -950,17 +1052,218 @@ def run_training(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
             log.info("step %d/%d loss %.5f lr %.2e grad %.3f %.1f samples/s", step, tc.train.max_steps,
                      row["loss"], lr, row["grad_norm"], row["samples_per_s"])  # fmt: skip
     acc.wait_for_everyone()
+    shares = expert_report(tc, names, seen, infer_share)
     result: dict[str, Any] = {"steps": end, "start_step": start, "clips": len(samples),
-                              "cache_dir": str(cache_dir), "last": last}  # fmt: skip
+                              "cache_dir": str(cache_dir), "last": last, "experts": shares}  # fmt: skip
     if end < tc.train.max_steps:
         log.info("stopped at step %d of %d (train.stop_at): continue with resume=latest", end, tc.train.max_steps)
     else:
         states = gather_lora(acc, wrapped)
     if end == tc.train.max_steps and acc.is_main_process:
-        files = save_final_lora(pipe, {n: acc.unwrap_model(m) for n, m in wrapped.items()}, states, run_dir, tc)
+        files = save_final_lora(pipe, {n: acc.unwrap_model(m) for n, m in wrapped.items()}, states, run_dir, tc,
+                                seen)  # fmt: skip
         result["lora"] = [str(f) for f in files]
         write_json(run_dir / "train_report.json", {**result, "config": asdict(tc),
                                                    "overrides": cfg.get("hydra_overrides", [])})  # fmt: skip
         log.info("saved LoRA: %s", ", ".join(result["lora"]))
     metrics.close()
     return result
+
+
+# --------------------------------------------------------------------------- experts: who sees which samples
+
+
+def expert_names(tc: TrainConfig) -> list[str]:
+    if not two_expert(tc) or tc.train.experts == "high":
+        return ["transformer"]
+    return ["transformer_2"] if tc.train.experts == "low" else ["transformer", "transformer_2"]
+
+
+def _normal_cdf(x: float) -> float:
+    return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+
+
+def training_high_share(obj: ObjectiveCfg, boundary: float) -> float:
+    """P(s >= boundary) under sample_sigmas' shifted logit-normal: s = shift u / (1 + (shift - 1) u) inverts to
+    u = s / (shift - (shift - 1) s), and logit(u) ~ N(logit_mean, logit_std)."""
+    if boundary <= 0:
+        return 1.0
+    if boundary >= 1:
+        return 0.0
+    u = boundary / (obj.shift - (obj.shift - 1.0) * boundary)
+    if u >= 1:
+        return 0.0
+    return 1.0 - _normal_cdf((math.log(u / (1.0 - u)) - obj.logit_mean) / max(obj.logit_std, 1e-12))
+
+
+def inference_high_share(steps: int, shift: float, boundary: float, scheduler: Any = None) -> float:
+    """Share of the denoising steps the high-noise expert takes (t >= boundary * 1000, as WanImageToVideoPipeline
+    routes). With `scheduler` (the pipeline's): its own timesteps; without: the hub's UniPC flow sigmas,
+    linspace(1, 1/1000, steps + 1) -> 1 - a, shifted, the last dropped."""
+    if scheduler is not None:
+        key = "flow_shift" if "flow_shift" in scheduler.config else "shift" if "shift" in scheduler.config else None
+        sch = type(scheduler).from_config(scheduler.config, **({key: float(shift)} if key and shift else {}))
+        sch.set_timesteps(steps)
+        t = np.asarray(sch.timesteps, dtype=np.float64)[:steps]
+    else:
+        s = 1.0 - np.linspace(1.0, 1.0 / 1000, steps + 1)
+        t = np.flip(shift * s / (1.0 + (shift - 1.0) * s))[:-1] * 1000.0
+    return float(np.mean(t >= boundary * 1000.0))
+
+
+def inference_shares(tc: TrainConfig, boundary: float, scheduler: Any = None) -> dict[str, float]:
+    wc = wan_config(tc)
+    high = inference_high_share(wc.steps, float(wc.flow_shift or 0.0), boundary, scheduler)
+    return {"transformer": high, "transformer_2": 1.0 - high}
+
+
+def expert_report(tc: TrainConfig, names: list[str], seen: dict[str, int], infer: dict[str, float]) -> dict:
+    """Each trained expert's training samples and share against its share of inference steps (logged); an expert
+    that saw no sample in an experts=both run is warned about: its saved LoRA is its zero init."""
+    total = sum(seen.values())
+    out = {}
+    for n in names:
+        share = seen[n] / total if total else 0.0
+        out[n] = {"samples": int(seen[n]), "share": round(share, 4)}
+        if n in infer:
+            out[n]["inference_share"] = round(infer[n], 4)
+        if two_expert(tc):
+            role = "high-noise" if n == "transformer" else "low-noise"
+            log.info("%s (%s expert): %d of %d training samples (%.0f%%), %.0f%% of the %d inference steps", n, role,
+                     seen[n], total, 100 * share, 100 * infer.get(n, 0.0), wan_config(tc).steps)  # fmt: skip
+    if len(names) > 1 and total:
+        for n in names:
+            if seen[n] == 0:
+                folder = "lora" if n == names[0] else "lora_low"
+                warn("train", "train.experts", f"{n} saw 0 of {total} training samples "
+                     f"({', '.join(f'{k} {v}' for k, v in seen.items())}): its LoRA in {folder}/ is all zeros; "
+                     "train more steps, widen objective.logit_std, or train one expert per run")  # fmt: skip
+    return out
+
+
+# --------------------------------------------------------------------------- dry run
+
+
+# Model arithmetic of the docstring's table: params per transformer (one expert), width, blocks, FFN width, VAE
+# spatial stride.
+MODEL_DIMS = {
+    "wan22_ti2v_5b": dict(params=5e9, width=3072, blocks=30, ffn=14336, stride=16),
+    "wan22_i2v_a14b": dict(params=14e9, width=5120, blocks=40, ffn=13824, stride=8),
+    "tiny": dict(params=1.6e5, width=24, blocks=2, ffn=32, stride=16),
+}  # fmt: skip
+SUSTAINED_FLOPS = 3e14  # 30 % of an H100's bf16 dense peak
+
+
+def estimate_step(tc: TrainConfig, width: int, height: int, frames: int) -> dict[str, float]:
+    """Peak GPU memory (GB) and step time (s) of one optimizer step on one H100 at this bucket: the docstring's
+    arithmetic (bf16 weights, fp32 LoRA + AdamW, activations with or without checkpointing, FLOPs / 3e14)."""
+    d = dict(MODEL_DIMS[tc.variant])
+    if tc.variant == "tiny" and two_expert(tc):
+        d["stride"] = 8
+    P, w, L, ffn, s = d["params"], d["width"], d["blocks"], d["ffn"], d["stride"]
+    F = (frames - 1) // 4 + 1
+    N = F * (height // s // 2) * (width // s // 2)
+    resident = 2 if len(expert_names(tc)) > 1 else 1
+    weights = 2 * P * resident / 1e9
+    lora_params = tc.lora.rank * 2 * w * 8 * L + (tc.lora.rank * (w + ffn) * 2 * L if tc.lora.ffn else 0)
+    lora = 16 * lora_params * len(expert_names(tc)) / 1e9
+    act = (N * w * 2 * L + 20 * N * w * 2) / 1e9 * tc.train.batch_size
+    if not tc.train.gradient_checkpointing:
+        act *= 10
+    fwd = 2 * P * N + 4 * N**2 * w * L
+    passes = 4 if tc.train.gradient_checkpointing else 3
+    step = fwd * passes * tc.train.batch_size * tc.train.grad_accum / SUSTAINED_FLOPS
+    return {"tokens": N, "weights_gb": weights, "lora_state_gb": lora, "activations_gb": act,
+            "peak_gb": weights + lora + act + 2.0, "step_s": step}  # fmt: skip
+
+
+def _probe(clip: Clip) -> tuple[int, int, int, float] | str:
+    """(width, height, frames, fps) of a clip's video, from the record's frames/fps when curation wrote them (and
+    the file's header for the size), else by decoding; or a reason to skip."""
+    from .io import open_video
+
+    try:
+        with open_video(clip.video, None) as (info, frames):
+            n = clip.frames if clip.frames else sum(1 for _ in frames)
+            fps = clip.fps if clip.fps else info.fps
+            return info.width, info.height, int(n), float(fps)
+    except AnimaSparkError as e:
+        return f"unreadable video {clip.video} ({_first_line(e.message)})"
+
+
+def dry_run(tc: TrainConfig, clips: list[Clip]) -> dict[str, Any]:
+    """The plan without weights or a GPU: clips per bucket, skips and why, steps, each expert's share of training
+    samples and of inference steps, and the estimated peak memory and step time per bucket. Printed; returned."""
+    fps = target_fps(tc)
+    buckets: dict[tuple[int, int, int], int] = {}
+    skipped: list[str] = []
+    resampled = 0
+    for clip in clips:
+        got = _probe(clip)
+        if isinstance(got, str):
+            skipped.append(f"{clip.id} (manifest line {clip.line}): {got}")
+            continue
+        w, h, n, src = got
+        n2 = len(resample_indices(n, src, fps))
+        resampled += int(n2 != n)
+        b = _bucket(tc, w, h, n2)
+        if b is None:
+            skipped.append(f"{clip.id} (manifest line {clip.line}): video {clip.video.name} {_too_short(tc, n2)}")
+            continue
+        if clip.image is not None and not clip.image.is_file():
+            skipped.append(f"{clip.id} (manifest line {clip.line}): image {clip.image} does not exist")
+            continue
+        buckets[b] = buckets.get(b, 0) + 1
+    if not buckets:
+        raise AnimaSparkError(tc.data.manifest, "data.manifest", f"no usable clips ({len(clips)} accepted, "
+                              f"{len(skipped)} skipped): {skipped[0] if skipped else 'empty'}")  # fmt: skip
+    usable = sum(buckets.values())
+    samples = tc.train.max_steps * tc.train.batch_size * tc.train.grad_accum
+    names = expert_names(tc)
+    boundary = TINY_BOUNDARY if tc.variant == "tiny" else A14B_BOUNDARY
+    experts: dict[str, dict] = {}
+    if two_expert(tc):
+        infer = inference_shares(tc, boundary)
+        high = training_high_share(tc.objective, boundary)
+        train_share = {"transformer": high, "transformer_2": 1 - high} if len(names) > 1 else {names[0]: 1.0}
+        for n in names:
+            experts[n] = {"training_share": round(train_share[n], 4), "inference_share": round(infer[n], 4),
+                          "expected_samples": round(train_share[n] * samples)}  # fmt: skip
+    else:
+        experts["transformer"] = {"training_share": 1.0, "inference_share": 1.0, "expected_samples": samples}
+    est = {f"{w}x{h}x{t}": estimate_step(tc, w, h, t) for (w, h, t) in sorted(buckets)}
+    mean_step = sum(est[f"{w}x{h}x{t}"]["step_s"] * c for (w, h, t), c in buckets.items()) / usable
+    plan = {"variant": tc.variant, "manifest": str(tc.data.manifest), "clips": len(clips), "usable": usable,
+            "fps": fps, "resampled": resampled, "buckets": {f"{w}x{h}x{t}": c for (w, h, t), c in sorted(buckets.items())},
+            "skipped": skipped, "steps": tc.train.max_steps, "samples": samples, "epochs": samples / usable,
+            "experts": experts, "estimate": est, "estimated_hours": mean_step * tc.train.max_steps / 3600}  # fmt: skip
+    print(
+        f"dry run: {tc.variant}{' (' + tc.tiny_kind + ')' if tc.variant == 'tiny' else ''}: no weights loaded, "
+        "nothing trained"
+    )
+    print(f"  manifest: {tc.data.manifest} ({len(clips)} accepted clips, {usable} usable, {len(skipped)} skipped)")
+    print(f"  frame rate: {fps:g} fps ({resampled} clips resampled to it)")
+    print("  buckets (W x H x frames: clips): " + ", ".join(f"{k}: {v}" for k, v in plan["buckets"].items()))
+    for line in skipped[:20]:
+        print(f"  skipped {line}")
+    if len(skipped) > 20:
+        print(f"  ... and {len(skipped) - 20} more skipped")
+    print(
+        f"  steps: {tc.train.max_steps} x batch {tc.train.batch_size} x grad_accum {tc.train.grad_accum} = "
+        f"{samples} samples per process ({samples / usable:.1f} epochs)"
+    )
+    for n, e in experts.items():
+        role = "" if not two_expert(tc) else (" (high noise, t >= %g)" % (boundary * 1000) if n == "transformer"
+                                              else " (low noise, t < %g)" % (boundary * 1000))  # fmt: skip
+        print(
+            f"  expert {n}{role}: {100 * e['training_share']:.0f}% of training samples (~{e['expected_samples']}), "
+            f"{100 * e['inference_share']:.0f}% of inference steps"
+        )
+    print("  estimate on one H100 (bf16, arithmetic in animaspark/train.py; not a measurement):")
+    for k, e in est.items():
+        print(
+            f"    {k}: {e['tokens']:,} tokens, peak ~{e['peak_gb']:.1f} GB (weights {e['weights_gb']:.1f}, LoRA+Adam "
+            f"{e['lora_state_gb']:.2f}, activations {e['activations_gb']:.1f}), step ~{e['step_s']:.2f} s"
+        )
+    print(f"    total ~{plan['estimated_hours']:.2f} h for {tc.train.max_steps} steps")
+    return plan

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import json
 import math
 import os
 import time
@@ -75,7 +76,12 @@ from .video import VideoResult
 
 BACKENDS = ("wan22_ti2v_5b", "wan22_i2v_a14b", "tiny")
 TINY_KINDS = ("ti2v", "a14b")
-LORA_TARGETS = ("both", "high", "low")
+LORA_TARGETS = ("auto", "both", "high", "low")
+# The LoRA config fields saved as adapter metadata: diffusers reloads them with LoraConfig(**metadata), so they must
+# be fields every peft in pyproject's range knows (peft 0.15 has all of these; newer fields would fail there).
+LORA_CORE_FIELDS = ("r", "lora_alpha", "lora_dropout", "target_modules", "bias", "use_rslora", "use_dora",
+                    "rank_pattern", "alpha_pattern", "fan_in_fan_out")  # fmt: skip
+LORA_INFO = "lora_info.json"  # written by train_lora.py next to the weights: which expert the LoRA was trained for
 MODEL_IDS = {"wan22_ti2v_5b": "Wan-AI/Wan2.2-TI2V-5B-Diffusers", "wan22_i2v_a14b": "Wan-AI/Wan2.2-I2V-A14B-Diffusers"}
 MULTILAYER_TEMPLATE = ("{prompt}. Multi-layer render: semi-transparent mesh, opaque skeleton with grey bones and "
                        "colored joint disks, static camera, plain background.")  # fmt: skip
@@ -95,8 +101,9 @@ class WanConfig:
     local_files_only is false). guidance_scale_2: the A14B low-noise expert's guidance (None or 0 = guidance_scale).
     flow_shift: the scheduler's shift (None or 0 = the scheduler's own). lora: paths, each a folder or a .safetensors
     file, all active at lora_scale. lora_target: where each LoRA goes on A14B: both experts, high (transformer) or
-    low (transformer_2); one value for all, or a list with one entry per path (a high/low pair of files). Models with
-    one transformer accept both or high. dtype: auto = bfloat16 on CUDA, float32 on the CPU."""
+    low (transformer_2); one value for all, or a list with one entry per path (a high/low pair of files). auto: what
+    the LoRA's lora_info.json (written by train_lora.py) says, else both. Models with one transformer accept both or
+    high (auto: the transformer). dtype: auto = bfloat16 on CUDA, float32 on the CPU."""
 
     backend: str = "wan22_ti2v_5b"
     model_id: str = MODEL_IDS["wan22_ti2v_5b"]
@@ -113,7 +120,7 @@ class WanConfig:
     prompt_template: str = MULTILAYER_TEMPLATE
     lora: list[str] = field(default_factory=list)
     lora_scale: float = 1.0
-    lora_target: str | list[str] = "both"
+    lora_target: str | list[str] = "auto"
     device: str = "auto"
     dtype: str = "auto"
     cpu_offload: bool = False
@@ -198,20 +205,59 @@ def _round_size(v: int, m: int) -> int:
     return m * max(1, _nearest(v / m))
 
 
-def _lora_targets(cfg: WanConfig) -> list[str]:
+def _lora_info_target(path: Path) -> str | None:
+    """The lora_target recorded in lora_info.json beside a LoRA folder (or its pytorch_lora_weights file)."""
+    folder = path if path.is_dir() else path.parent
+    info_path = folder / LORA_INFO
+    if not info_path.is_file() or (path.is_file() and path.name != "pytorch_lora_weights.safetensors"):
+        return None
+    try:
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise AnimaSparkError(info_path, "lora_target", f"expected JSON written by train_lora.py ({e})") from e
+    target = info.get("lora_target") if isinstance(info, dict) else None
+    if target not in ("both", "high", "low"):
+        raise AnimaSparkError(info_path, "lora_target", f"expected both, high or low, got {target!r}")
+    return target
+
+
+def _lora_plan(cfg: WanConfig) -> list[tuple[Path, str, str]]:
+    """(path, target, where the target came from) per LoRA: video.lora_target, or lora_info.json for auto."""
     t = cfg.lora_target
-    targets = [t] * len(cfg.lora) if isinstance(t, str) else list(t)
-    if len(targets) != len(cfg.lora):
+    paths = _lora_paths(cfg)
+    targets = [t] * len(paths) if isinstance(t, str) else list(t)
+    if len(targets) != len(paths):
         raise AnimaSparkError("config", "video.lora_target", f"expected one of {', '.join(LORA_TARGETS)} or a list of "
-                              f"{len(cfg.lora)} (one per video.lora path), got {t!r}")  # fmt: skip
-    for i, x in enumerate(targets):
+                              f"{len(paths)} (one per video.lora path), got {t!r}")  # fmt: skip
+    out = []
+    for i, (p, x) in enumerate(zip(paths, targets)):
         if x not in LORA_TARGETS:
             raise AnimaSparkError("config", "video.lora_target", f"expected one of {', '.join(LORA_TARGETS)}, got "
                                   f"{x!r}" + (f" for video.lora[{i}]" if not isinstance(t, str) else ""))  # fmt: skip
+        source = "video.lora_target"
+        if x == "auto":
+            found = _lora_info_target(p)
+            x, source = (found, str((p if p.is_dir() else p.parent) / LORA_INFO)) if found else ("both", "default")
         if x == "low" and not is_two_expert(cfg):
-            raise AnimaSparkError("config", "video.lora_target", f"'low' needs the two-expert A14B model; "
-                                  f"backend {cfg.backend!r} has one transformer (use both or high)")  # fmt: skip
-    return targets
+            where = "video.lora_target" if source in ("video.lora_target", "default") else f"{source}: lora_target"
+            raise AnimaSparkError("config", where, f"'low' needs the two-expert A14B model; backend {cfg.backend!r} "
+                                  "has one transformer (use both or high)")  # fmt: skip
+        out.append((p, x, source))
+    return out
+
+
+def _lora_targets(cfg: WanConfig) -> list[str]:
+    return [t for _, t, _ in _lora_plan(cfg)]
+
+
+def lora_metadata(config: Any) -> dict:
+    """A PEFT LoraConfig's core fields (LORA_CORE_FIELDS) as JSON-ready adapter metadata."""
+    d = config.to_dict()
+    out = {}
+    for k in LORA_CORE_FIELDS:
+        v = d.get(k)
+        out[k] = sorted(v) if isinstance(v, (set, frozenset)) else v
+    return out
 
 
 def _resolve_path(path: str) -> Path:
@@ -399,6 +445,9 @@ def build_tiny_pipeline(kind: str = "ti2v", seed: int = 0, shift: float = 5.0):
     finally:
         torch.random.set_rng_state(rng_state)
     scheduler = FlowMatchEulerDiscreteScheduler(shift=shift)
+    for m in (text_encoder, vae, transformer, extra.get("transformer_2")):
+        if m is not None:
+            m.eval()  # modules are built in train mode; from_pretrained returns them in eval mode, so must this
     return WanImageToVideoPipeline(tokenizer=tokenizer, text_encoder=text_encoder, vae=vae, scheduler=scheduler,
                                    transformer=transformer, **extra)  # fmt: skip
 
@@ -518,6 +567,9 @@ def load_pipeline(cfg: WanConfig, use_cache: bool = True):
     else:
         pipe = _load_real(cfg, dtype)
         _check_layout(pipe, cfg)
+    for module in pipe.components.values():  # inference: no dropout (LoRA dropout included), norms in eval mode
+        if hasattr(module, "eval"):
+            module.eval()
     adapters = _load_loras(pipe, cfg)
     if device.startswith("cuda") and cfg.cpu_offload:
         pipe.enable_model_cpu_offload(device=device)
@@ -533,7 +585,7 @@ def load_pipeline(cfg: WanConfig, use_cache: bool = True):
 def _load_loras(pipe, cfg: WanConfig) -> dict[str, list[str]]:
     """Load each LoRA as adapter `lora{i}` into the transformer(s) its target names; returns component -> names."""
     adapters: dict[str, list[str]] = {}
-    for i, (path, target) in enumerate(zip(_lora_paths(cfg), _lora_targets(cfg))):
+    for i, (path, target, _) in enumerate(_lora_plan(cfg)):
         name = f"lora{i}"
         source, kwargs = (str(path.parent), {"weight_name": path.name}) if path.is_file() else (str(path), {})
         into = ["transformer"] if target in ("both", "high") else []
@@ -650,10 +702,7 @@ def generate(image: np.ndarray, prompt: str, cfg: WanConfig, seed: int | None = 
         "guidance_scale_2": kwargs.get("guidance_scale_2"),
         "flow_shift": cfg.flow_shift,
         "seed": seed,
-        "loras": [
-            {"path": str(p), "target": t, "scale": float(cfg.lora_scale)}
-            for p, t in zip(_lora_paths(cfg), _lora_targets(cfg))
-        ],  # fmt: skip
+        "loras": _lora_record(cfg, meta.get("adapters")),
         "prompt_sent": text,
         "negative_prompt": cfg.negative_prompt,
         "model_size": [cfg.width, cfg.height],
@@ -667,6 +716,21 @@ def generate(image: np.ndarray, prompt: str, cfg: WanConfig, seed: int | None = 
     if loaded_here and "load_seconds" in meta:
         info["load_seconds"] = round(float(meta["load_seconds"]), 3)
     return VideoResult(frames, float(cfg.fps), cfg.backend, info)
+
+
+def _lora_record(cfg: WanConfig, adapters: dict[str, list[str]] | None) -> list[dict]:
+    """Which file went into which expert (report.json's video.loras): path, target, where the target came from,
+    the components it was loaded into, scale."""
+    out = []
+    for i, (p, t, source) in enumerate(_lora_plan(cfg)):
+        if adapters is not None:
+            into = [c for c, names in adapters.items() if f"lora{i}" in names]
+        else:
+            into = (["transformer"] if t in ("both", "high") else []) + (
+                ["transformer_2"] if t in ("both", "low") and is_two_expert(cfg) else [])  # fmt: skip
+        out.append({"path": str(p), "target": t, "target_from": source, "experts": into,
+                    "scale": float(cfg.lora_scale)})  # fmt: skip
+    return out
 
 
 # --------------------------------------------------------------------------- LoRA helper
@@ -693,7 +757,7 @@ def save_tiny_lora(pipe, out_dir: str | Path, rank: int = 4, alpha: int = 8, see
                     p.copy_(torch.randn(p.shape, generator=g, dtype=torch.float32).to(p.dtype) * 0.5)
         state = get_peft_model_state_dict(transformer, adapter_name=name)
         type(pipe).save_lora_weights(out, transformer_lora_layers=state,
-                                     transformer_lora_adapter_metadata=transformer.peft_config[name].to_dict())  # fmt: skip
+                                     transformer_lora_adapter_metadata=lora_metadata(transformer.peft_config[name]))  # fmt: skip
     finally:
         transformer.delete_adapters(name)
     return out

@@ -28,8 +28,10 @@ curation:
   seed: 0
   width: 832              # render size of the conditioning image (the teacher's input; Wan2.2's 480p). The
   height: 480             # filters score the decoded mp4: much smaller disks lose their colour to H.264 chroma
-  num_frames: 17          # frames asked of the teacher
-  fps: 16.0
+  student: wan22_ti2v_5b  # the variant train_lora.py will train (wan22_ti2v_5b | wan22_i2v_a14b | tiny): the clips'
+                          # length and frame rate follow it, so they fill its frame bucket at its fps
+  num_frames: null        # frames asked of the teacher; null = the student's (5B 121, A14B 81, tiny 9)
+  fps: null               # null = the student's (5B 24, A14B 16, tiny 16)
   workers: 4              # concurrent teacher requests (threaded teachers: seedance, import)
   coverage: true          # write coverage.md and coverage.png
   target_per_pair: 0      # accepted clips wanted per pair for the gap column (0 = clips_per_pair)

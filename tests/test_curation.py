@@ -123,22 +123,40 @@ def mp4_bytes(tmp_path_factory) -> bytes:
     return p.read_bytes()
 
 
+ARK = "/api/v3/contents/generations/tasks"
+KEY = "test-key"
+
+
 class _Server:
-    """Scripted replies: script[route] is a list of behaviours consumed per request (the last one repeats)."""
+    """A loopback Seedance that speaks Ark's task API (POST ARK, GET ARK/{id}, Bearer key; 401 on a wrong key, 404
+    on other paths) and the generic one (POST /v1/videos, GET /v1/videos/{id}). script[route] is a list of
+    behaviours consumed per request (the last one repeats); bodies[] keeps the submitted JSON."""
 
     def __init__(self, video: bytes):
         self.video = video
         self.script: dict[str, list[str]] = {}
         self.hits: dict[str, int] = {}
+        self.bodies: list[dict] = []
         srv = self
 
         class H(BaseHTTPRequestHandler):
             def log_message(self, *a):  # noqa: ANN002
                 pass
 
-            def _go(self, route: str):
+            def _send(self, code: int, body: bytes) -> None:
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def _go(self, route: str, task: str = "cgt-20250101-test"):
                 n = srv.hits.get(route, 0)
                 srv.hits[route] = n + 1
+                if route != "download" and self.headers.get("Authorization") != f"Bearer {KEY}":
+                    self._send(401, json.dumps({"error": {"code": "AuthenticationError",
+                                                          "message": "the API key is invalid"}}).encode())  # fmt: skip
+                    return
                 steps = srv.script.get(route, ["ok"])
                 b = steps[min(n, len(steps) - 1)]
                 if b == "429":
@@ -151,15 +169,30 @@ class _Server:
                     return
                 if b == "slow":
                     time.sleep(0.6)
+                ark = self.path.startswith(ARK)
                 if b == "badjson":
                     body = b"{not json"
                 elif route == "download":
                     body = srv.video
                 elif route == "submit":
-                    body = json.dumps({"id": "task1"}).encode()
-                else:
+                    body = json.dumps({"id": task}).encode()
+                elif not ark:
                     body = json.dumps({"status": "running" if b == "running" else "succeeded",
                                        "video_url": "/files/task1.mp4"}).encode()  # fmt: skip
+                elif b == "failed":
+                    body = json.dumps(
+                        {
+                            "id": task,
+                            "status": "failed",
+                            "error": {"code": "InputImageSensitiveContentDetected", "message": "the image was refused"},
+                        }
+                    ).encode()
+                elif b in ("queued", "running"):
+                    body = json.dumps({"id": task, "model": "m", "status": b}).encode()
+                else:
+                    body = json.dumps({"id": task, "model": "m", "status": "succeeded",
+                                       "content": {"video_url": f"{srv.url}/files/{task}.mp4?sig=x"},
+                                       "usage": {"completion_tokens": 108900, "total_tokens": 108900}}).encode()  # fmt: skip
                 self.send_response(200)
                 self.send_header("Content-Type", "application/octet-stream")
                 if b == "truncated":
@@ -177,11 +210,20 @@ class _Server:
                     pass
 
             def do_POST(self):
-                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                raw = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                if self.path not in (ARK, "/v1/videos"):
+                    self._send(404, b'{"error": {"code": "NotFound"}}')
+                    return
+                srv.bodies.append(json.loads(raw))
                 self._go("submit")
 
             def do_GET(self):
-                self._go("download" if self.path.startswith("/files/") else "poll")
+                if self.path.startswith("/files/"):
+                    self._go("download")
+                elif self.path.startswith((ARK + "/", "/v1/videos/")):
+                    self._go("poll", self.path.rsplit("/", 1)[1])
+                else:
+                    self._send(404, b'{"error": {"code": "NotFound"}}')
 
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}"
@@ -197,7 +239,7 @@ def server(mp4_bytes):
 
 
 def _client(server, sleeps: list | None = None, **kw) -> SeedanceClient:
-    cfg = {"base_url": server.url, "model": "m", "api_key": "k", "timeout_s": 0.3, "poll_interval_s": 0.0,
+    cfg = {"base_url": server.url, "model": "m", "api_key": KEY, "timeout_s": 0.3, "poll_interval_s": 0.0,
            "retries": 3, "backoff_s": 0.5, "max_backoff_s": 4.0, "requests_per_minute": 0, "concurrency": 2,
            "cost_per_second": 0.1, "max_wait_s": 20, **kw}  # fmt: skip
     rec = sleeps if sleeps is not None else []
@@ -263,8 +305,50 @@ def test_seedance_rate_limit_spaces_requests(server, tmp_path):
     sleeps: list[float] = []
     c = _client(server, sleeps, requests_per_minute=600)  # 0.1 s apart
     for i in range(3):
-        c._request("GET", f"{server.url}/v1/videos/t{i}")
+        c._request("GET", f"{server.url}{ARK}/t{i}")
     assert sum(sleeps) > 0.1
+
+
+def test_seedance_speaks_ark_by_default(server, tmp_path):
+    """The request is Ark's (content: text with the flags + the image as a data URL, role first_frame; Bearer key),
+    the task id and usage come back, and the cost follows the tokens when a token price is set."""
+    server.script = {"poll": ["queued", "running", "ok"]}
+    c = _client(server, usd_per_million_tokens=2.0)
+    info = c.generate_to(IMG, "a fish swimming", 3, 121, 24.0, tmp_path / "a.mp4")
+    body = server.bodies[0]
+    assert body["model"] == "m" and [x["type"] for x in body["content"]] == ["text", "image_url"]
+    assert body["content"][0]["text"] == (
+        "a fish swimming --ratio 4:3 --dur 5 --resolution 480p --seed 3 --camerafixed true --watermark false"
+    )  # 64 x 48: 4:3; 121 / 24: 5 s
+    img = body["content"][1]
+    assert img["role"] == "first_frame" and img["image_url"]["url"].startswith("data:image/png;base64,")
+    assert info["task"] == "cgt-20250101-test" and info["usage"]["completion_tokens"] == 108900
+    assert server.hits["poll"] == 3 and c.reached == 1 and c.cost == pytest.approx(0.2178)
+    assert len(read_video(tmp_path / "a.mp4")[0]) == 9
+    fields = _client(server, params_as="fields")
+    fields.generate_to(IMG, "a fish swimming", 3, 81, 16.0, tmp_path / "b.mp4")
+    b = server.bodies[-1]
+    assert b["content"][0]["text"] == "a fish swimming" and (b["ratio"], b["duration"], b["seed"]) == ("4:3", 5, 3)
+
+
+def test_seedance_failed_task_bad_key_and_generic_protocol(server, tmp_path, monkeypatch):
+    server.script = {"poll": ["running", "failed"]}
+    with pytest.raises(TeacherError, match="task cgt-20250101-test failed: InputImageSensitiveContentDetected: the "
+                                           "image was refused"):  # fmt: skip
+        _client(server).generate_to(IMG, "p", 0, 16, 16.0, tmp_path / "a.mp4")
+    server.hits.clear()
+    with pytest.raises(TeacherError, match="HTTP 401"):
+        _client(server, api_key="wrong").generate_to(IMG, "p", 0, 16, 16.0, tmp_path / "a.mp4")
+    assert server.hits["submit"] == 1  # a refused key is not retried
+    monkeypatch.delenv("NO_SUCH_KEY_VAR", raising=False)
+    with pytest.raises(AnimaSparkError, match="teacher.api_key_env: expected the API key in the environment "
+                                              "variable NO_SUCH_KEY_VAR"):  # fmt: skip
+        _client(server, api_key="", api_key_env="NO_SUCH_KEY_VAR")
+    server.script = {}
+    generic = _client(server, protocol="generic")
+    info = generic.generate_to(IMG, "p", 0, 16, 16.0, tmp_path / "g.mp4")
+    assert "prompt" in server.bodies[-1] and info["protocol"] == "generic" and (tmp_path / "g.mp4").is_file()
+    assert not list(tmp_path.glob(".*"))
 
 
 # ------------------------------------------------------------------ filters against injected failures
@@ -298,7 +382,7 @@ def test_filters_plane_on_side_view_walk():
 
 
 # ------------------------------------------------------------------ CLI end to end
-_FAST = ["curation.num_frames=9"]
+_FAST = ["curation.num_frames=9", "curation.fps=16"]
 
 
 def test_cli_synthetic_manifest_trains(tmp_path):
@@ -310,8 +394,23 @@ def test_cli_synthetic_manifest_trains(tmp_path):
     recs = [json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()]
     assert len(recs) == 1 and recs[0]["accepted"], recs
     rec = recs[0]
-    for k in ("id", "category", "motion", "prompt", "asset", "view", "teacher", "seed", "video", "image", "render",
-              "sha256", "scores", "accepted", "reasons"):
+    for k in (
+        "id",
+        "category",
+        "motion",
+        "prompt",
+        "asset",
+        "view",
+        "teacher",
+        "seed",
+        "video",
+        "image",
+        "render",
+        "sha256",
+        "scores",
+        "accepted",
+        "reasons",
+    ):
         assert k in rec
     assert rec["view"] == "top" and rec["teacher"] == "synthetic" and set(rec["scores"]) >= {"plane", "frame0_match"}
     clips = read_manifest(out / "manifest.jsonl")
@@ -357,7 +456,7 @@ def test_kill_and_resume(tmp_path):
         assert len(read_video(c.video)[0]) == 9
 
 
-def test_cli_seedance_and_import_teachers(tmp_path, mp4_bytes):
+def test_cli_seedance_and_import_teachers(tmp_path, mp4_bytes, monkeypatch):
     """The hosted teacher through the CLI (threads, loopback server serving a clip that matches the job's
     conditioning), then the same clip through the import teacher's sidecar."""
     asset("fish_quaternius.glb")
@@ -368,6 +467,7 @@ def test_cli_seedance_and_import_teachers(tmp_path, mp4_bytes):
     clip = next((ref / "clips").glob("*.mp4"))
     srv = _Server(clip.read_bytes())
     srv.script = {"submit": ["429", "ok"], "download": ["truncated", "ok"]}
+    monkeypatch.setenv("ARK_API_KEY", KEY)
     try:
         out = tmp_path / "sd"
         r = run_cli(["teacher=seedance", f"teacher.base_url={srv.url}", "teacher.backoff_s=0.01",
@@ -379,6 +479,7 @@ def test_cli_seedance_and_import_teachers(tmp_path, mp4_bytes):
     assert r.returncode == 0, r.stderr[-2000:]
     recs = [json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()]
     assert len(recs) == 1 and recs[0]["teacher"] == "seedance" and recs[0]["accepted"], recs[0].get("reasons")
+    assert recs[0]["teacher_task"] == "cgt-20250101-test" and recs[0]["teacher_usage"]["completion_tokens"] == 108900
     rep = json.loads((out / "curation_report.json").read_text())
     assert rep["cost_usd"] > 0 and rep["requests"] >= 5
     imp = tmp_path / "imp"
@@ -406,3 +507,58 @@ def test_cli_wan_tiny_teacher_clips_are_scored_and_rejected(tmp_path):
     assert len(recs) == 1 and not recs[0]["accepted"] and "frame0_match" in recs[0]["reasons"]
     assert read_manifest(out / "manifest.jsonl", require_video=True) == []  # rejected clips do not train
     assert "| frame0_match | 1 |" in (out / "coverage.md").read_text()
+
+
+def test_cli_exits_2_when_no_job_reaches_the_teacher(tmp_path, mp4_bytes, monkeypatch):
+    """A wrong URL (404) or a bad key (401): every call fails; the run ends with the first error in one line and
+    exit 2, and leaves no clip files of the unrecorded jobs behind."""
+    asset("fish_quaternius.glb")
+    srv = _Server(mp4_bytes)
+    common = ["teacher=seedance", "curation.clips_per_pair=2", "curation.motions=[swim]", "curation.categories=[fish]",
+              "teacher.requests_per_minute=0", "teacher.backoff_s=0.01", *_FAST]  # fmt: skip
+    try:
+        monkeypatch.setenv("ARK_API_KEY", KEY)
+        r = run_cli([*common, f"teacher.base_url={srv.url}/wrong/prefix", f"hydra.run.dir={tmp_path / 'a'}"],
+                    script="data_curation/curate.py")  # fmt: skip
+        monkeypatch.setenv("ARK_API_KEY", "not-the-key")
+        r2 = run_cli([*common, f"teacher.base_url={srv.url}", f"hydra.run.dir={tmp_path / 'b'}"],
+                     script="data_curation/curate.py")  # fmt: skip
+    finally:
+        srv.httpd.shutdown()
+        srv.httpd.server_close()
+    for res, code in ((r, "HTTP 404"), (r2, "HTTP 401")):
+        assert res.returncode == 2, res.stderr[-2000:]
+        errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error:")]
+        assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+        assert errors[0].startswith("error: teacher: teacher.base_url: no job reached the teacher (2 asked, 2 failed)")
+        assert code in errors[0], errors[0]
+    assert srv.hits.get("submit") == 2  # the 401s: one call per job, not retried
+    for d in (tmp_path / "a", tmp_path / "b"):
+        assert not list((d / "clips").glob("*")) and not (d / "manifest.jsonl").exists()
+
+
+def test_second_writer_on_the_same_manifest_refuses_in_one_line(tmp_path):
+    """While one curation holds the manifest's lock (here this test process, as a first curate.py would), a
+    second curate.py on the same root refuses in one line, exit 2, and writes nothing (issue 12, item 11)."""
+    from animaspark.curation import manifest_lock
+
+    asset("fish_quaternius.glb")
+    out = tmp_path / "ds"
+    out.mkdir()
+    man = out / "manifest.jsonl"
+    man.write_text(json.dumps(_rec(1)) + "\n")
+    with manifest_lock(man):
+        r = run_cli(["teacher=synthetic", "curation.clips_per_pair=1", "curation.motions=[swim]",
+                     "curation.categories=[fish]", f"hydra.run.dir={out}", *_FAST], script="data_curation/curate.py")  # fmt: skip
+        with pytest.raises(AnimaSparkError, match="another curate.py"), manifest_lock(man):  # merge.py's lock too
+            pass
+    assert r.returncode == 2, r.stderr[-2000:]
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and errors[0] == (f"error: {man}: curation.root: another curate.py (pid {os.getpid()}) "
+                                              "is writing this manifest; wait for it to finish, or use another "
+                                              "curation.root or curation.shard"), r.stderr[-2000:]  # fmt: skip
+    assert man.read_text() == json.dumps(_rec(1)) + "\n" and not (out / "clips").exists()
+    r = run_cli(["teacher=synthetic", "curation.clips_per_pair=1", "curation.motions=[swim]",
+                 "curation.categories=[fish]", f"hydra.run.dir={out}", *_FAST], script="data_curation/curate.py")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]  # released: the next run goes ahead
+    assert len(man.read_text().splitlines()) == 2

@@ -313,3 +313,169 @@ def test_resume_refuses_a_checkpoint_of_other_experts(data, tmp_path):
                  tmp_path / "r")  # fmt: skip
     with pytest.raises(AnimaSparkError, match="resume: checkpoint trained"):
         run_training(config(data, "tiny_kind=a14b", "train.max_steps=2", "resume=latest"), tmp_path / "r")
+
+
+# ------------------------------------------------------------------ the distillation loop's defects (issue 13)
+@pytest.fixture(scope="module")
+def a14b_folder(tmp_path_factory) -> Path:
+    """The tiny two-expert pipeline saved as a diffusers folder laid out like Wan2.2-I2V-A14B-Diffusers, so the
+    real variant (its preset: cpu_offload on, 40 steps, 832x480) loads it through from_pretrained."""
+    from animaspark.wan import build_tiny_pipeline
+
+    d = tmp_path_factory.mktemp("a14b") / "Wan2.2-I2V-A14B-Diffusers"
+    build_tiny_pipeline("a14b").save_pretrained(d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def a14b_spied(data, a14b_folder, tmp_path_factory):
+    """One A14B run (both experts, validation every step with the offload path on) under spies that call the real
+    functions and record: the config each pipeline was loaded with, offload hooks at every training forward, the
+    accelerate.prepare calls, the params clip_grad_norm_ saw."""
+    from accelerate import Accelerator
+
+    import animaspark.train as train
+    import animaspark.wan as wan
+
+    seen: dict = {"load": [], "hooks": [], "prepare": [], "clip": [], "val_hooks": []}
+    mp = pytest.MonkeyPatch()
+    real_load, real_loss, real_prepare, real_clip = wan.load_pipeline, train._flow_loss, Accelerator.prepare, \
+        Accelerator.clip_grad_norm_  # fmt: skip
+    real_validate = train.validate
+
+    def load(cfg, use_cache=True):
+        seen["load"].append(cfg)
+        return real_load(cfg, use_cache)
+
+    def loss(model, *a, **k):
+        seen["hooks"].append(train.has_offload_hooks(model))
+        return real_loss(model, *a, **k)
+
+    def prepare(self, *args, **kw):
+        out = real_prepare(self, *args, **kw)
+        seen["prepare"].append((args, out if isinstance(out, tuple) else (out,)))
+        return out
+
+    def clip(self, parameters, *a, **k):
+        seen["clip"].append(list(parameters))
+        return real_clip(self, seen["clip"][-1], *a, **k)
+
+    def validate(pipe, *a, **k):
+        seen["val_hooks"].append(train.has_offload_hooks(pipe.transformer_2))
+        return real_validate(pipe, *a, **k)
+
+    mp.setattr(wan, "load_pipeline", load)
+    mp.setattr(train, "_flow_loss", loss)
+    mp.setattr(train, "validate", validate)
+    mp.setattr(train, "validation_offload", lambda tc, device: True)  # the A14B-on-a-GPU branch, here on the CPU
+    mp.setattr(Accelerator, "prepare", prepare)
+    mp.setattr(Accelerator, "clip_grad_norm_", clip)
+    out = tmp_path_factory.mktemp("a14b_run")
+    try:
+        cfg = config(data, "variant=wan22_i2v_a14b", f"weights={a14b_folder}", "train.max_steps=3", "optim.lr=1e-2",
+                     "train.batch_size=2", "val.every=2", f"val.manifest={data / 'val.jsonl'}", "val.steps=2",
+                     "val.num_frames=9", "val.width=64", "val.height=64")  # fmt: skip
+        result = train.run_training(cfg, out)
+    finally:
+        mp.undo()
+    return seen, result, out
+
+
+def test_a14b_training_never_installs_offload_hooks(a14b_spied):
+    """The A14B preset's cpu_offload must not reach the training pipeline: offload hooks would move the LoRA params
+    and grads between devices at every expert switch. Validation may offload, only around itself."""
+    seen, result, out = a14b_spied
+    from animaspark.wan import preset
+
+    assert preset("wan22_i2v_a14b").cpu_offload  # inference keeps it
+    assert [c.cpu_offload for c in seen["load"]] == [False]
+    assert len(seen["hooks"]) >= 3 and not any(seen["hooks"])  # every training forward, before and after validation
+    assert seen["val_hooks"] == [True, True]  # validation ran with the offload hooks (steps 2 and 3)
+    assert result["steps"] == 3 and (out / "lora_low" / "pytorch_lora_weights.safetensors").is_file()
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert rows[1]["val/clips"] == 1 and rows[2]["loss"] > 0
+
+
+def test_model_and_optimizer_are_prepared_together(a14b_spied):
+    """FSDP2 replaces the parameters when it shards: an optimizer prepared in another call would step the old
+    tensors. One prepare call takes both experts and the optimizer; the optimizer and clip_grad_norm_ hold the
+    prepared models' trainable parameters; the LoRA moved."""
+    import torch
+
+    seen, _, out = a14b_spied
+    assert len(seen["prepare"]) == 1
+    args, prepared = seen["prepare"][0]
+    assert len(args) == 3 and isinstance(args[2], torch.optim.Optimizer)
+    models, opt = prepared[:2], prepared[2]
+    trainable = [p for m in models for p in m.parameters() if p.requires_grad]
+    in_opt = [p for g in opt.param_groups for p in g["params"]]
+    assert len(trainable) == len(in_opt) > 0 and all(a is b for a, b in zip(trainable, in_opt))
+    assert all(len(c) == len(trainable) and all(a is b for a, b in zip(c, trainable)) for c in seen["clip"])
+    from safetensors.torch import load_file
+
+    b = [v for k, v in load_file(str(out / "lora" / "pytorch_lora_weights.safetensors")).items() if "lora_B" in k]
+    assert b and max(float(v.abs().max()) for v in b) > 0  # B starts at zero: the optimizer stepped the LoRA
+
+
+def test_expert_with_no_samples_is_warned_and_shares_are_logged(data, tmp_path, caplog):
+    """experts=both with every sampled noise level below the boundary: transformer (high) sees nothing, and its
+    saved LoRA would be the zero init without a word."""
+    from animaspark.errors import AnimaSparkWarning
+    from animaspark.train import run_training
+
+    caplog.set_level(logging.INFO, logger="animaspark.train")
+    cfg = config(data, "tiny_kind=a14b", "train.max_steps=2", "objective.logit_mean=-4", "objective.logit_std=0.1",
+                 "objective.shift=1.0")  # fmt: skip
+    with pytest.warns(AnimaSparkWarning, match=r"transformer saw 0 of 2 training samples .*lora/ is all zeros"):
+        out = run_training(cfg, tmp_path / "r")
+    assert out["experts"]["transformer"]["samples"] == 0 and out["experts"]["transformer_2"]["samples"] == 2
+    assert out["experts"]["transformer"]["inference_share"] == 0.5  # tiny: 2 steps, shift 5: t = 1000, 833
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("transformer_2 (low-noise expert): 2 of 2 training samples (100%), 50% of the 2 inference" in m
+               for m in msgs), msgs  # fmt: skip
+    info = json.loads((tmp_path / "r" / "lora" / "lora_info.json").read_text())
+    assert info["samples"] == 0 and info["lora_target"] == "high"
+
+
+def test_low_expert_lora_lands_only_in_transformer_2_and_report_says_so(data, tmp_path):
+    """An experts=low run saves DIR/lora; infer.py with the default lora_target (auto) reads lora_info.json and
+    loads it into transformer_2 only, and report.json says which file went into which expert."""
+    from animaspark.train import run_training
+    from animaspark.wan import load_pipeline, preset
+
+    run_training(config(data, "tiny_kind=a14b", "train.experts=low", "train.max_steps=1"), tmp_path / "r")
+    lora = tmp_path / "r" / "lora"
+    pipe = load_pipeline(preset("tiny", tiny_kind="a14b", lora=[str(lora)]), use_cache=False)
+    assert pipe.get_list_adapters() == {"transformer_2": ["lora0"]}
+    out = tmp_path / "infer"
+    r = run_cli(["model=dog", "video=tiny", "video.tiny_kind=a14b", f"video.lora=[{lora}]", "prompt=a dog walking",
+                 "stage=video", "progress=false", f"hydra.run.dir={out}"])  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    rec = json.loads((out / "report.json").read_text())["video"]["loras"]
+    assert [(x["path"], x["target"], x["experts"]) for x in rec] == [(str(lora), "low", ["transformer_2"])]
+    assert rec[0]["target_from"].endswith("lora_info.json")
+
+
+def test_validation_placement_offloads_only_around_itself():
+    """offload=True: diffusers' model offload while validation generates; after it no hook is left, the trained
+    expert is back on the device in train mode, its LoRA params the very tensors the optimizer holds."""
+    import torch
+
+    from animaspark.train import TrainConfig, add_lora, has_offload_hooks, validation_placement
+    from animaspark.wan import build_tiny_pipeline, generate, preset
+
+    pipe = build_tiny_pipeline("a14b")
+    tc = TrainConfig()
+    tc.lora.rank = 2
+    params = add_lora(pipe.transformer_2, tc)
+    pipe.transformer_2.train()
+    opt = torch.optim.AdamW(params)
+    dev = torch.device("cpu")
+    with validation_placement(pipe, [pipe.transformer_2], [], dev, offload=True):
+        assert has_offload_hooks(pipe.transformer_2) and not pipe.transformer_2.training
+        generate(np.zeros((64, 64, 3), np.uint8), "a disk", preset("tiny", tiny_kind="a14b"), pipe=pipe,
+                 progress=False)  # fmt: skip
+    assert not any(has_offload_hooks(getattr(pipe, n)) for n in ("transformer", "transformer_2", "vae"))
+    assert pipe.transformer_2.training and all(p.device == dev for p in pipe.transformer_2.parameters())
+    now = [p for p in pipe.transformer_2.parameters() if p.requires_grad]
+    assert all(a is b for a, b in zip(now, opt.param_groups[0]["params"]))

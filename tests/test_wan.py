@@ -81,7 +81,8 @@ def test_lora_changes_output_and_reloads_exactly(image, lora_dir):
     b = run(image, cfg, pipe=load_pipeline(cfg, use_cache=False))  # a fresh pipeline, the same LoRA
     assert np.abs(a.frames.astype(int) - base.frames).max() > 0
     np.testing.assert_array_equal(a.frames, b.frames)
-    assert a.info["loras"] == [{"path": str(lora_dir.resolve()), "target": "both", "scale": 1.0}]
+    assert a.info["loras"] == [{"path": str(lora_dir.resolve()), "target": "both", "target_from": "default",
+                                "experts": ["transformer"], "scale": 1.0}]  # fmt: skip
     layer = load_pipeline(cfg).transformer.blocks[0].attn1.to_q
     assert layer.r["lora0"] == 4 and layer.scaling["lora0"] == 2.0  # alpha 8 / r 4 survived through the metadata
     f = run(image, tiny("ti2v", lora=[str(lora_dir / "pytorch_lora_weights.safetensors")]))  # a file works too
@@ -101,6 +102,87 @@ def test_a14b_lora_targets_the_experts(image, lora_dir, target, expected):
     assert pipe.get_list_adapters() == expected
     base = run(image, tiny("a14b"))
     assert np.abs(run(image, cfg, pipe=pipe).frames.astype(int) - base.frames).max() > 0  # 2 steps: one per expert
+
+
+def test_tiny_pipeline_is_in_eval_mode():
+    """Built modules start in train mode (from_pretrained's come back in eval): dropout, LoRA dropout included,
+    must not be active when the tiny pipeline generates."""
+    import torch
+
+    assert not wan.build_tiny_pipeline("a14b").transformer_2.training
+    for kind in ("ti2v", "a14b"):
+        pipe = load_pipeline(tiny(kind), use_cache=False)
+        for name, m in pipe.components.items():
+            if isinstance(m, torch.nn.Module):
+                assert not any(x.training for x in m.modules()), (kind, name)
+
+
+@pytest.fixture
+def low_lora(tmp_path, lora_dir):
+    """A LoRA folder as an experts=low training run leaves it: the weights and lora_info.json saying 'low'."""
+    import json
+    import shutil
+
+    d = tmp_path / "run" / "lora"
+    shutil.copytree(lora_dir, d)
+    (d / "lora_info.json").write_text(json.dumps({"component": "transformer_2", "lora_target": "low"}))
+    return d
+
+
+def test_lora_info_routes_the_lora_to_its_expert(image, low_lora):
+    cfg = tiny("a14b", lora=[str(low_lora)])  # lora_target: auto, the default
+    pipe = load_pipeline(cfg, use_cache=False)
+    assert pipe.get_list_adapters() == {"transformer_2": ["lora0"]}
+    res = run(image, cfg, pipe=pipe)
+    assert res.info["loras"] == [{"path": str(low_lora.resolve()), "target": "low", "experts": ["transformer_2"],
+                                  "target_from": str(low_lora.resolve() / "lora_info.json"), "scale": 1.0}]  # fmt: skip
+    weights = tiny("a14b", lora=[str(low_lora / "pytorch_lora_weights.safetensors")])  # the file: the same
+    assert load_pipeline(weights, use_cache=False).get_list_adapters() == {"transformer_2": ["lora0"]}
+    both = tiny("a14b", lora=[str(low_lora)], lora_target="both")  # an explicit target wins
+    assert load_pipeline(both, use_cache=False).get_list_adapters() == {"transformer": ["lora0"],
+                                                                        "transformer_2": ["lora0"]}  # fmt: skip
+    with pytest.raises(AnimaSparkError, match=r"lora_info.json: lora_target: 'low' needs the two-expert") as e:
+        check_inputs(tiny("ti2v", lora=[str(low_lora)]), None, PROMPT)
+    one_line(e)
+    (low_lora / "lora_info.json").write_text("{not json")
+    with pytest.raises(AnimaSparkError, match="lora_info.json: lora_target: expected JSON") as e:
+        check_inputs(cfg, None, PROMPT)
+    one_line(e)
+
+
+# LoraConfig's fields in peft 0.15.0, the lowest peft pyproject.toml allows (read from its installed dataclass):
+# diffusers reloads the saved metadata with LoraConfig(**metadata), so a key outside this set fails there.
+PEFT_0_15_LORA_FIELDS = {
+    "alpha_pattern", "auto_mapping", "base_model_name_or_path", "bias", "corda_config", "eva_config",
+    "exclude_modules", "fan_in_fan_out", "inference_mode", "init_lora_weights", "layer_replication",
+    "layers_pattern", "layers_to_transform", "loftq_config", "lora_alpha", "lora_bias", "lora_dropout",
+    "megatron_config", "megatron_core", "modules_to_save", "peft_type", "r", "rank_pattern", "revision",
+    "runtime_config", "target_modules", "task_type", "trainable_token_indices", "use_dora", "use_rslora",
+}  # fmt: skip
+
+
+def saved_lora_metadata(folder) -> dict:
+    import json
+
+    from safetensors import safe_open
+
+    with safe_open(str(folder / "pytorch_lora_weights.safetensors"), "pt") as f:
+        meta = json.loads(f.metadata()["lora_adapter_metadata"])
+    return {k.removeprefix("transformer."): v for k, v in meta.items()}
+
+
+def test_lora_metadata_loads_under_the_lowest_declared_peft(lora_dir):
+    import re
+
+    declared = re.search(r'"peft>=([0-9.]+)"', (REPO / "pyproject.toml").read_text()).group(1)
+    assert declared == "0.15", "the peft range moved: refresh PEFT_0_15_LORA_FIELDS from that release"
+    meta = saved_lora_metadata(lora_dir)
+    assert set(meta) <= PEFT_0_15_LORA_FIELDS, set(meta) - PEFT_0_15_LORA_FIELDS
+    assert meta["r"] == 4 and meta["lora_alpha"] == 8 and sorted(meta["target_modules"]) == [
+        "to_k", "to_out.0", "to_q", "to_v"]  # fmt: skip
+    from peft import LoraConfig
+
+    assert LoraConfig(**meta).lora_alpha == 8  # and the installed peft reads it back
 
 
 def test_lora_target_list_and_refusals(lora_dir):

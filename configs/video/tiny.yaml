@@ -16,7 +16,7 @@ negative_prompt: ""
 prompt_template: "{prompt}. Multi-layer render: semi-transparent mesh, opaque skeleton with grey bones and colored joint disks, static camera, plain background."
 lora: []
 lora_scale: 1.0
-lora_target: both
+lora_target: auto        # auto (lora_info.json, else both) | both | high | low
 device: cpu
 dtype: float32
 cpu_offload: false

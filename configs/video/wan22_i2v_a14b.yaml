@@ -21,7 +21,7 @@ negative_prompt: "镜头晃动，色调艳丽，过曝，静态，细节模糊�
 prompt_template: "{prompt}. Multi-layer render: semi-transparent mesh, opaque skeleton with grey bones and colored joint disks, static camera, plain background."
 lora: []                 # folders or .safetensors files
 lora_scale: 1.0
-lora_target: both        # both experts | high (transformer) | low (transformer_2) | a list, one per lora path
+lora_target: auto        # auto: lora_info.json of a train_lora.py LoRA, else both | both | high (transformer) | low (transformer_2) | a list, one per path
 device: auto
 dtype: auto              # bfloat16 on CUDA, float32 on the CPU
 cpu_offload: true        # ~68 GB of bf16 weights: offload to fit one 80 GB GPU

@@ -23,7 +23,7 @@ negative_prompt: "镜头晃动，色调艳丽，过曝，静态，细节模糊�
 prompt_template: "{prompt}. Multi-layer render: semi-transparent mesh, opaque skeleton with grey bones and colored joint disks, static camera, plain background."
 lora: []                 # folders or .safetensors files
 lora_scale: 1.0
-lora_target: both        # one transformer: both = high = the transformer
+lora_target: auto        # auto (lora_info.json, else both) | both | high; one transformer: both = high
 device: auto
 dtype: auto              # bfloat16 on CUDA, float32 on the CPU
 cpu_offload: false
