@@ -95,6 +95,6 @@ def pick_colors(
             None,
             "joints",
             f"{n} joints need colours at least {min_distance:.3f} apart in RGB; the best set reaches only "
-            f"{md:.3f}. Render a subset of joints (render.max_joints) or lower render.colors.min_distance",
+            f"{md:.3f}. Draw only the joints that move the mesh (render.joints=deform) or lower render.colors.min_distance",
         )
     return JointColors(cols, md)

@@ -334,6 +334,7 @@ def load_gltf_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
     for i, n in enumerate(nodes):
         if not isinstance(n, dict):
             raise doc.err(f"nodes[{i}]", f"expected a node object, got {type(n).__name__}")
+    check_joint_count(path, "skins", len({j for sk in js.get("skins", []) for j in sk["joints"]}), max_joints)
     nn = len(nodes)
     names = [str(n.get("name") or f"node_{i}") for i, n in enumerate(nodes)]
     names = _unique_names(names)
@@ -379,7 +380,6 @@ def load_gltf_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
     skins_js = js.get("skins", [])
     if not skins_js:
         raise doc.err("skins", "expected at least one skin (a rigged model), the file has none")
-    check_joint_count(path, "skins", len({j for sk in skins_js for j in sk["joints"]}), max_joints)
     joint_nodes: list[int] = []
     jindex: dict[int, int] = {}
     skins: list[Skin] = []

@@ -126,19 +126,20 @@ def _pair(path: Path) -> tuple[Path, Path]:
     if not path.exists():
         raise AnimaSparkError(path, "path", "expected a rig.txt, an .obj or a folder holding both; it does not exist")
     if path.is_dir():
-        txt = path / "rig.txt" if (path / "rig.txt").is_file() else _only(path, ".txt", "rig.txt")
+        # exists(), not is_file(): a FIFO or device by the expected name is refused by name when read
+        txt = path / "rig.txt" if (path / "rig.txt").exists() else _only(path, ".txt", "rig.txt")
         return txt, _only(path, ".obj", None)
     folder, stem, ext = path.parent, path.stem, path.suffix.lower()
     if ext == ".obj":
         for cand in (f"{stem}.txt", f"{stem}_rig.txt", "rig.txt"):
-            if (folder / cand).is_file():
+            if (folder / cand).exists():
                 return folder / cand, path
         raise AnimaSparkError(
             path, "rig .txt", f"expected the rig beside the mesh as {stem}.txt, {stem}_rig.txt or rig.txt; found none"
         )
     if ext == ".txt":
         for cand in dict.fromkeys((stem, stem.removesuffix("_rig"))):
-            if (folder / f"{cand}.obj").is_file():
+            if (folder / f"{cand}.obj").exists():
                 return path, folder / f"{cand}.obj"
         return path, _only(folder, ".obj", f"{stem}.obj")
     raise AnimaSparkError(path, "path", f"expected a rig .txt, an .obj or a folder, got a {path.suffix or 'file'}")
