@@ -13,6 +13,7 @@ of a joint (armature nodes with scale or an axis-changing matrix) is part of the
 
 from __future__ import annotations
 
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -305,9 +306,13 @@ def load_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
 
     max_joints (`render.max_joints`): rigs with more joints are refused before their data is read."""
     path = Path(path)
-    if not path.exists():
-        raise AnimaSparkError(path, None, "file does not exist")
-    if path.is_dir() or path.suffix.lower() in (".txt", ".obj"):
+    try:
+        is_dir = stat.S_ISDIR(path.stat().st_mode)
+    except FileNotFoundError as e:
+        raise AnimaSparkError(path, None, "file does not exist") from e
+    except OSError as e:  # a name too long, a loop of links, no permission on a folder above
+        raise AnimaSparkError(path, None, f"expected a readable file ({e.strerror or e})") from e
+    if is_dir or path.suffix.lower() in (".txt", ".obj"):
         from .rignet import load_rignet
 
         return load_rignet(path, max_joints=max_joints)
@@ -804,7 +809,9 @@ def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
                         ::-1,
                     ]
                 )
-                cache[ti] = np.ascontiguousarray(img[..., :4]).astype(np.uint8)
+                if img.dtype == np.uint16:  # 16-bit PNG: keep the high byte
+                    img = (img >> 8).astype(np.uint8)
+                cache[ti] = np.ascontiguousarray(img[..., :4], dtype=np.uint8)
             elif src is not None:
                 doc.broken_images[src] = problem
         if problem:

@@ -564,3 +564,58 @@ def test_factory_round_trip_json_is_valid():
     back = json.loads(data[a:e])
     assert back["buffers"][0]["byteLength"] == len(buf)
     assert math.isclose(back["nodes"][0]["scale"][0], 0.01)
+
+
+# ============================================================================ files that are not regular, or unreadable
+def test_fifo_model_says_fifo_not_directory(tmp_path):
+    import os
+
+    os.mkfifo(tmp_path / "pipe.glb")
+    msg = expect_error(tmp_path / "pipe.glb")
+    assert "FIFO" in msg and "directory" not in msg
+
+
+def test_name_too_long_is_one_line(tmp_path):
+    expect_error(tmp_path / ("x" * 300 + ".glb"))
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() == 0,
+                    reason="root reads any file")  # fmt: skip
+def test_unreadable_model_file(tmp_path):
+    p = rig_file(tmp_path, "locked")
+    p.chmod(0)
+    msg = expect_error(p)
+    assert "readable" in msg
+
+
+def test_utf8_bom_in_gltf_is_ignored_with_a_warning(tmp_path):
+    p = rig_file(tmp_path, "bom", fmt="gltf-embedded")
+    p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+    with pytest.warns(AnimaSparkWarning, match="byte order mark"):
+        assert load_rig(p).num_joints == 2
+
+
+def test_lazy_reads_a_small_buffer_inside_a_huge_bin(tmp_path, monkeypatch):
+    """Only the byte ranges the views need are read: a 64 KB buffer declared inside a 5 GiB (sparse) .bin."""
+    import json as _json
+
+    from animaspark import gltf
+
+    p = rig_file(tmp_path, "huge", fmt="gltf-external")
+    with open(p.with_suffix(".bin"), "r+b") as f:
+        f.truncate(5 << 30)
+    js = _json.loads(p.read_text())
+    js["buffers"][0]["byteLength"] = 5 << 30
+    p.write_text(_json.dumps(js))
+    read: list[int] = []
+    orig = gltf._Source.read
+    monkeypatch.setattr(gltf._Source, "read", lambda self, off, n, *a: read.append(n) or orig(self, off, n, *a))
+    assert load_rig(p).num_joints == 2
+    assert 0 < sum(read) < 1 << 20, sum(read)
+
+
+def test_stride_smaller_than_its_element(tmp_path):
+    def mut(js, b):
+        js["bufferViews"][js["accessors"][prim_attr(js, "POSITION")]["bufferView"]]["byteStride"] = 8
+
+    expect_error(rig_file(tmp_path, "stride", mut), "byteStride", "element size 12")

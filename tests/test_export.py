@@ -546,3 +546,85 @@ def test_glb_chunks_are_well_formed(tmp_path):
     assert (
         js["buffers"] == [{"byteLength": js["buffers"][0]["byteLength"]}] and blen - js["buffers"][0]["byteLength"] < 4
     )
+
+
+# ============================================================================ repairs travel into the output
+def _validator_clean(path: Path) -> None:
+    report = gltf_validator_report(path)
+    if report is not None:
+        assert not validator_errors(report), sorted(validator_errors(report))[:5]
+
+
+def test_repaired_weights_are_what_the_glb_carries(tmp_path):
+    """Weights the loader normalised (sum 0.98), rebound (all zero) or cleared (NaN) are written repaired:
+    the exported file reloads without a warning, with the weights the run used, and is validator-clean."""
+    import warnings
+
+    from .gltf_factory import accessor_view, make_rig_gltf, prim_attr
+
+    def mut(js, b):
+        w = accessor_view(js, b, prim_attr(js, "WEIGHTS_0"))
+        w *= np.float32(0.98)
+        w[3] = 0.0
+        w[5] = np.nan
+
+    src = make_rig_gltf(tmp_path / "w", n_joints=3, mutate=mut)
+    with pytest.warns(AnimaSparkWarning, match="do not sum to 1"):
+        rig = load_rig(src)
+    out = tmp_path / "animation.glb"
+    export_glb(rig, np.repeat(rig.rest_local[None], 3, axis=0), FPS, out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", AnimaSparkWarning)
+        back = load_rig(out)
+    np.testing.assert_allclose(back.primitives[0].weights, rig.primitives[0].weights, atol=1e-6)
+    np.testing.assert_array_equal(back.primitives[0].joints[back.primitives[0].weights > 0],
+                                  rig.primitives[0].joints[rig.primitives[0].weights > 0])  # fmt: skip
+    _validator_clean(out)
+
+
+def test_nan_weight_asset_loads_with_a_warning_and_exports_clean(tmp_path):
+    wasp = asset("wide/wasp_quaternius.glb")
+    with pytest.warns(AnimaSparkWarning, match="NaN weights"):
+        rig = load_rig(wasp)
+    out = tmp_path / "wasp.glb"
+    export_glb(rig, clip_frames(rig, None), FPS, out)
+    _validator_clean(out)
+    assert np.isfinite(load_rig(out).primitives[0].weights).all()
+
+
+def test_missing_texture_renders_untextured_and_is_dropped_from_the_output(tmp_path):
+    import cv2
+
+    from .gltf_factory import build_rig, write_gltf
+
+    js, buf = build_rig(n_joints=3)
+    (tmp_path / "tex.png").write_bytes(cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes())
+    js["images"] = [{"uri": "tex.png"}, {"uri": "gone.png"}]
+    js["textures"] = [{"source": 1}, {"source": 0}]
+    js["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
+    js["materials"][0]["emissiveTexture"] = {"index": 1}
+    src = write_gltf(tmp_path / "t.gltf", js, buf, "gltf-external")
+    with pytest.warns(AnimaSparkWarning, match="untextured"):
+        rig = load_rig(src)
+    assert rig.primitives[0].texture is None
+    out = tmp_path / "animation.glb"
+    with pytest.warns(AnimaSparkWarning, match="dropped 1 texture"):
+        export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), FPS, out)
+    mat = load_document(out).json["materials"][0]
+    assert "baseColorTexture" not in mat["pbrMetallicRoughness"] and mat["emissiveTexture"]["index"] == 0
+    _validator_clean(out)
+
+
+def test_keep_clips_leaves_out_a_clip_the_loader_dropped(tmp_path):
+    from .gltf_factory import accessor_view, make_rig_gltf
+
+    def mut(js, b):
+        accessor_view(js, b, js["animations"][0]["samplers"][0]["output"])[1, 0] = np.nan
+
+    src = make_rig_gltf(tmp_path / "c", n_joints=3, anim_interpolation="LINEAR", mutate=mut)
+    with pytest.warns(AnimaSparkWarning, match="dropped the clip"):
+        rig = load_rig(src)
+    out = tmp_path / "animation.glb"
+    summary = export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), FPS, out, keep_clips=True)
+    assert summary["kept_clips"] == 0 and len(load_document(out).json["animations"]) == 1
+    _validator_clean(out)

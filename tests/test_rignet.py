@@ -279,3 +279,54 @@ def test_roundtrip_with_uv_and_non_joint_ancestors(tmp_path):
                                man.joint_positions(man.world(man.rest_local)), atol=1e-5)  # fmt: skip
     np.testing.assert_allclose(_rest_vertices(back), _rest_vertices(man), atol=1e-5)
     np.testing.assert_allclose(back.primitives[0].uv, man.primitives[0].uv, atol=1e-6)
+
+
+def test_rignet_rig_exports_an_animated_validator_clean_glb_and_bvh(fox_roundtrip, tmp_path):
+    """A RigNet rig (no glTF behind it) exports like any model: mesh, skin from the rig's weights, joints
+    and the new animation in a validator-clean GLB whose reload poses exactly as the rig does; and a BVH."""
+    from animaspark.export import export_bvh, export_glb, gltf_validator_report, validator_errors
+
+    _, _, _, rig = fox_roundtrip
+    T = 5
+    local = np.repeat(rig.rest_local[None], T, axis=0)
+    leg = rig.joint_names.index(next(n for n in rig.joint_names if "UpperLeg" in n))
+    for t in range(T):
+        local[t, leg, :3, :3] = axis_angle_to_mat(np.array([0.0, 0.0, 1.0]), 0.2 * t)
+    out = tmp_path / "animation.glb"
+    summary = export_glb(rig, local, 10.0, out, translate_nodes=[int(np.flatnonzero(rig.node_parent < 0)[0])])
+    assert summary["frames"] == T and summary["rotation"] == rig.num_joints
+    report = gltf_validator_report(out)
+    if report is not None:
+        assert not validator_errors(report), sorted(validator_errors(report))[:5]
+        assert report["issues"]["numWarnings"] == 0, report["issues"]["messages"][:5]
+    back = load_rig(out)
+    assert back.joint_names == rig.joint_names and len(back.clips) == 1
+    np.testing.assert_allclose(back.bind_vertices()[0], rig.bind_vertices()[0], atol=1e-5)
+    np.testing.assert_allclose(back.primitives[0].weights.sum(1), 1.0, atol=1e-6)
+    clip = back.clips[0]
+    for t in (0, T - 1):
+        want = rig.skin(rig.world(local[t]))[0][0]
+        got = back.skin(back.world(back.clip_local(clip, np.array([t / 10.0]))[0]))[0][0]
+        np.testing.assert_allclose(got, want, atol=1e-4 * np.ptp(want, axis=0).max())
+    bvh = export_bvh(rig, local, 10.0, tmp_path / "animation.bvh")
+    assert bvh["frames"] == T and bvh["joints"] == rig.num_joints
+
+
+def test_rig_txt_that_is_a_fifo_is_refused_without_blocking(tmp_path):
+    import os
+
+    txt = _write(tmp_path / "r")
+    txt.unlink()
+    os.mkfifo(txt)
+    with pytest.raises(AnimaSparkError, match="FIFO"):
+        load_rig(txt)
+    with pytest.raises(AnimaSparkError, match="FIFO"):
+        load_rig(tmp_path / "r")  # the folder: rig.txt by name is the FIFO
+
+
+def test_too_many_rignet_joints_name_the_option(tmp_path):
+    lines = RIG.splitlines() + [f"joints x{i} 0 0 0" for i in range(20)] + [f"hier a x{i}" for i in range(20)]
+    txt = _write(tmp_path / "many", rig="\n".join(lines) + "\n")
+    with pytest.raises(AnimaSparkError, match=r"render\.max_joints"):
+        load_rig(txt, max_joints=10)
+    assert load_rig(txt, max_joints=23).num_joints == 23
