@@ -355,8 +355,14 @@ def _drop_broken_textures(doc: Any, js: dict[str, Any], out_path: Path) -> None:
 
     for mat in js.get("materials", []):
         strip(mat)
+    for mesh in js.get("meshes", []):  # a dangling material (the loader warned; it rendered the default)
+        for p in mesh.get("primitives", []):
+            if "material" in p and not 0 <= p["material"] < len(js.get("materials", [])):
+                del p["material"]
+                dropped += 1
     if dropped:
-        warn(out_path, "materials", f"dropped {dropped} texture references whose image is missing or broken")
+        warn(out_path, "materials", f"dropped {dropped} texture or material references that are dangling or "
+                                    "whose image is missing or broken")  # fmt: skip
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:

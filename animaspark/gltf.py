@@ -50,7 +50,8 @@ TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9
 
 # Bounds on what one model may make us allocate (a lying count or length is refused before allocating).
 MAX_JSON_BYTES = 256 << 20  # a .gltf (embedded base64 buffers included) or a GLB JSON chunk
-MAX_READ_BYTES = 1 << 30  # one bufferView, image or decoded meshopt view
+MAX_READ_BYTES = 256 << 20  # one bufferView, image or decoded meshopt view (float64 copies double it)
+MAX_ITEMS = 1 << 17  # nodes, accessors, meshes, ... per top-level list (a per-item Python loop must stay fast)
 MAX_JSON_DEPTH = 64  # glTF needs about 8; 200,000 deep would overflow the stack of any walker
 MESHOPT_MAX_RATIO = 128  # meshopt decodes to at most ~64x its input (2 header bits per 16 bytes)
 
@@ -240,8 +241,8 @@ def open_regular(path: Path, what: str | None = None):
         st = os.stat(path)
     except FileNotFoundError as e:
         raise AnimaSparkError(path, what, "file does not exist") from e
-    except OSError as e:
-        raise AnimaSparkError(path, what, f"expected a readable file ({e.strerror or e})") from e
+    except (OSError, ValueError) as e:  # ValueError: a NUL or an unencodable surrogate in the name
+        raise AnimaSparkError(path, what, f"expected a readable file ({getattr(e, 'strerror', None) or e})") from e
     _require_regular(path, st.st_mode, what)
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
@@ -592,8 +593,8 @@ def resolve_uri(path: Path, uri: Any, where: str, must_exist: bool = True) -> Pa
         )
     try:
         exists = target.exists()
-    except OSError as e:  # a name too long for the file system
-        raise AnimaSparkError(path, where, f"expected a readable file uri, got {uri!r} ({e.strerror or e})") from e
+    except (OSError, ValueError) as e:  # a name too long for the file system, an unencodable surrogate
+        raise AnimaSparkError(path, where, f"expected a readable file uri, got {uri!r} ({e})") from e
     if not exists:
         if not must_exist:
             return target
@@ -654,6 +655,9 @@ def load_document(path: str | Path) -> GltfDocument:
     if not str(version).startswith("2"):
         raise AnimaSparkError(path, "asset.version", f"expected glTF 2.x, got {version!r}")
     _check(path, doc_json, _SCHEMA, "")  # in place: integral floats become ints
+    for key, items in doc_json.items():
+        if isinstance(items, list) and len(items) > MAX_ITEMS:
+            raise AnimaSparkError(path, key, f"expected at most {MAX_ITEMS} items, got {len(items)}")
     required = set(doc_json.get("extensionsRequired", []))
     unsupported = sorted(required - SUPPORTED_EXTENSIONS)
     if unsupported:

@@ -299,6 +299,8 @@ class Rig:
 # ============================================================================ loading
 MAX_JOINTS = 500  # the default of render.max_joints
 MAX_COORD = 1e8  # |coordinate| beyond this (in the file's units) is garbage, not a model: refused
+MAX_VERTICES = 1 << 22  # over all primitives: skinning holds a few (V, 3, 4) float64 arrays per frame
+MAX_FACES = 1 << 23
 
 
 def load_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
@@ -577,6 +579,7 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
     materials = doc.get("materials")
     textures_cache: dict[int, np.ndarray | None] = {}
     prims: list[Primitive] = []
+    total_v = total_f = 0
     for ni, node in enumerate(nodes):
         if "mesh" not in node or not in_scene[ni]:
             continue
@@ -607,6 +610,10 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
             if not np.all(np.isfinite(pos)):
                 raise doc.err(f"{where}.attributes.POSITION", "expected finite numbers, found NaN or inf")
             _bounded(doc, pos, f"{where}.attributes.POSITION")
+            total_v += len(pos)
+            if total_v > MAX_VERTICES:
+                raise doc.err(f"{where}.attributes.POSITION", f"expected at most {MAX_VERTICES} vertices in the "
+                                                              f"scene, got {total_v} so far (decimate the mesh)")  # fmt: skip
             if dec is not None:
                 idx = dec["indices"]
             elif "indices" in p:
@@ -618,9 +625,21 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
                 raise doc.err(f"{where}.indices", f"expected triangles, the mesh '{mesh.get('name', mi)}' has no faces")
             if faces.max() >= len(pos) or faces.min() < 0:
                 raise doc.err(f"{where}.indices", f"expected vertex indices < {len(pos)}, got {faces.max()}")
+            total_f += len(faces)
+            if total_f > MAX_FACES:
+                raise doc.err(f"{where}.indices", f"expected at most {MAX_FACES} triangles in the scene, got "
+                                                  f"{total_f} so far (decimate the mesh)")  # fmt: skip
             nrm = attr("NORMAL")
             uv = attr("TEXCOORD_0")
             col = attr("COLOR_0")
+            for nm, a, width in (("TEXCOORD_0", uv, (2,)), ("COLOR_0", col, (3, 4))):
+                if a is not None and (np.ndim(a) != 2 or len(a) != len(pos) or np.shape(a)[1] not in width):
+                    raise doc.err(f"{where}.attributes.{nm}", f"expected {len(pos)} VEC{'/VEC'.join(map(str, width))} "
+                                                              f"(one per vertex), got {np.shape(a)}")  # fmt: skip
+            mat = p.get("material")
+            if mat is not None and mat >= len(materials):
+                warn(doc.path, f"{where}.material", f"material {mat} is not in materials (0..{len(materials) - 1}); "
+                                                    "rendered with the default material (the export drops it)")  # fmt: skip
             prim = Primitive(positions=pos, normals=None, faces=faces, node=ni, skin=si,
                              uv=None if uv is None else np.nan_to_num(np.asarray(uv, np.float32)),
                              colors=None if col is None else np.nan_to_num(np.asarray(col, np.float32)))  # fmt: skip
@@ -642,10 +661,10 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
     """(V, K) skin-local joint indices and weights summing to 1 of one primitive.
 
     Refused: normalized or fractional JOINTS, a joint index out of range where the weight is not 0,
-    negative weights. Repaired with one warning naming each count (and the repaired values written by
+    weights below -1e-3. Repaired with one warning naming each count (and the repaired values written by
     the export, through doc.overrides): NaN weights (set to 0), bad joint indices in slots of weight 0
     (set to 0), vertices without any weight (bound to the joint nearest them in the bind pose), weight
-    sums off 1 (normalised)."""
+    sums off 1 (normalised), rounding noise below 0 (set to 0)."""
     nv, nj = len(pos), len(skin.joints)
     jsets, wsets = [], []
     for k in range(4):
@@ -661,7 +680,7 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
             if a.ndim != 2 or a.shape != (nv, 4):
                 raise doc.err(f"{where}.attributes.{nm}", f"expected {nv} VEC4 (one per vertex), got {a.shape}")
         j = np.nan_to_num(j.astype(np.float64), nan=-1).astype(np.int64)
-        if np.any(w < 0):
+        if np.any(w < -1e-3):
             raise doc.err(
                 f"{where}.attributes.WEIGHTS_{k}", "expected finite non-negative weights, found negative ones"
             )
@@ -678,6 +697,10 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
     if nan.any():
         repairs.append(f"{int(nan.any(1).sum())} vertices have NaN weights (set to 0)")
         wl[nan] = 0.0
+    tiny = wl < 0  # rounding noise of an exporter (-1e-3 < w < 0)
+    if tiny.any():
+        repairs.append(f"{int(tiny.sum())} slightly negative weights (set to 0)")
+        wl[tiny] = 0.0
     bad = (jl < 0) | (jl >= nj)
     if bad.any():
         repairs.append(f"{int(bad.sum())} joint indices >= {nj} in slots of weight 0 (set to 0)")
@@ -750,7 +773,17 @@ MAX_TEXTURE_PIXELS = 1 << 26  # 8192 x 8192: a larger declared image is not deco
 
 
 def _image_pixels(data: bytes) -> int | None:
-    """Width x height from a PNG or JPEG header (None when unknown), read before decoding."""
+    """Width x height from a PNG, JPEG or WebP header (None when unknown), read before decoding."""
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP" and len(data) >= 30:
+        kind = data[12:16]
+        if kind == b"VP8X":
+            return (int.from_bytes(data[24:27], "little") + 1) * (int.from_bytes(data[27:30], "little") + 1)
+        if kind == b"VP8L":
+            bits = int.from_bytes(data[21:25], "little")
+            return ((bits & 0x3FFF) + 1) * (((bits >> 14) & 0x3FFF) + 1)
+        if kind == b"VP8 ":
+            return (int.from_bytes(data[26:28], "little") & 0x3FFF) * (int.from_bytes(data[28:30], "little") & 0x3FFF)
+        return None
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
         w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
         return w * h
@@ -789,7 +822,9 @@ def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
 
             px = _image_pixels(data)
             img = None
-            if px is not None and px > MAX_TEXTURE_PIXELS:
+            if px is None:  # glTF images are PNG or JPEG (WebP with EXT_texture_webp); nothing else is decoded
+                problem = f"images[{src}] is not a PNG, JPEG or WebP image"
+            elif px > MAX_TEXTURE_PIXELS:
                 problem = f"images[{src}] declares {px} pixels (more than {MAX_TEXTURE_PIXELS})"
             else:
                 try:

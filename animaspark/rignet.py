@@ -28,12 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import AnimaSparkError, warn
-from .gltf import MAX_JSON_BYTES, GltfDocument, _Source, read_regular
+from .gltf import GltfDocument, _Source, read_regular
 from .io import atomic_path
 from .rig import MAX_JOINTS, Primitive, Rig, Skin, _unique_names, _vertex_normals, check_joint_count
 from .transforms import trs_to_mat
 
 Records = dict[str, list[tuple[int, list[str]]]]
+MAX_TEXT_BYTES = 64 << 20  # a rig.txt or .obj (about 2M lines: parsing stays a few seconds)
 KEYS = ("joints", "root", "hier", "skin")
 
 
@@ -158,7 +159,7 @@ def _only(folder: Path, ext: str, preferred: str | None) -> Path:
 
 def _lines(path: Path) -> list[str]:
     """The lines of a regular file (a FIFO or device is refused without blocking; size bounded)."""
-    return read_regular(path, "path", limit=MAX_JSON_BYTES).decode("utf-8", errors="replace").splitlines()
+    return read_regular(path, "path", limit=MAX_TEXT_BYTES).decode("utf-8", errors="replace").splitlines()
 
 
 def _floats(path: Path, where: str, tokens: list[str], n: int) -> list[float]:

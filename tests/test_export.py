@@ -608,7 +608,7 @@ def test_missing_texture_renders_untextured_and_is_dropped_from_the_output(tmp_p
         rig = load_rig(src)
     assert rig.primitives[0].texture is None
     out = tmp_path / "animation.glb"
-    with pytest.warns(AnimaSparkWarning, match="dropped 1 texture"):
+    with pytest.warns(AnimaSparkWarning, match="dropped 1 texture or material"):
         export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), FPS, out)
     mat = load_document(out).json["materials"][0]
     assert "baseColorTexture" not in mat["pbrMetallicRoughness"] and mat["emissiveTexture"]["index"] == 0

@@ -47,7 +47,7 @@ MEM_LIMIT = 4 << 30
 class Case:
     name: str
     build: Callable[[Path], Path]  # writes the model into its own folder, returns the model path
-    expect: str  # error | repair | ok
+    expect: str  # error | repair | ok | any (corrupted data that may still decode: no crash, one line if refused)
     needles: tuple[str, ...] = ()  # in the error line (error) or in one warning (repair)
 
 
@@ -648,7 +648,7 @@ def _texture(folder: Path, how: str) -> Path:
 for _how in ("missing", "dangling-texture", "dangling-image", "undecodable"):
     CASES.append(Case(f"quirk-texture-{_how}", lambda f, h=_how: _texture(f, h), "repair", ("untextured",)))
 CASES.append(Case("quirk-texture-normal-map-missing", lambda f: _texture(f, "normal-map-missing"), "repair",
-                  ("texture references",)))  # fmt: skip
+                  ("texture or material references",)))  # fmt: skip
 
 
 def _clip_nan(js: dict, b: bytearray) -> None:
@@ -667,6 +667,54 @@ _rep(
 CASES.append(
     Case("quirk-wasp-nan-weights", lambda f: _asset_copy(f, "wasp_quaternius.glb"), "repair", ("NaN weights",))
 )
+_rep("weights-rounding-negative", lambda js, b: accessor_view(js, b, prim_attr(js, "WEIGHTS_0")).__setitem__(
+    (np.nonzero(accessor_view(js, b, prim_attr(js, "WEIGHTS_0")) == 0)[0][:3], 3), -1e-7), "slightly negative")  # fmt: skip
+_rep("dangling-material", lambda js, b: js["meshes"][0]["primitives"][0].update(material=42), "material 42")
+
+
+def _bmp(folder: Path) -> Path:
+    js, buf = _rig()
+    (folder / "tex.bmp").write_bytes(b"BM" + struct.pack("<IHHIIii", 0, 0, 0, 54, 40, 60000, 60000) + b"\0" * 64)
+    js["images"] = [{"uri": "tex.bmp"}]
+    js["textures"] = [{"source": 0}]
+    js["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0}
+    return _write(folder, js, buf, "gltf-external")
+
+
+case("quirk-texture-bmp-60000px", "repair", "untextured")(_bmp)
+_vals("uv-count-mismatch", lambda js, b: js["accessors"][prim_attr(js, "TEXCOORD_0")].update(count=5), "TEXCOORD_0")
+_vals("too-many-nodes", lambda js, b: js["nodes"].extend({"name": f"n{i}"} for i in range(140_000)), "nodes")
+CASES.append(Case("wrong-surrogate-uri", _escape("buffer", lambda f: "\ud800.bin"), "error", ("buffers[0].uri",)))
+_vals("surrogate-name-in-error", lambda js, b: js["nodes"][2].update(name="\ud800\n", rotation=[0, 0, 0, 0]),
+      "nodes[2]")  # fmt: skip
+
+
+def _flip(name: str, view_of: Callable[[dict], int], k: int) -> Callable[[Path], Path]:
+    """Flip a few seeded bytes inside one bufferView of a real asset (lengths stay consistent)."""
+
+    def b(folder: Path) -> Path:
+        from animaspark.gltf import load_document
+
+        path = _asset_copy(folder, name)
+        doc = load_document(path)
+        view = doc.json["bufferViews"][view_of(doc.json)]
+        ext = view.get("extensions", {}).get("EXT_meshopt_compression", view)
+        data = bytearray(path.read_bytes())
+        (jlen,) = struct.unpack_from("<I", data, 12)
+        start = 20 + jlen + 8 + ext.get("byteOffset", 0)
+        rng = random.Random(SEED * 100 + k)
+        for _ in range(1 + k * 3):
+            data[start + rng.randrange(ext["byteLength"])] = rng.randrange(256)
+        path.write_bytes(bytes(data))
+        return path
+
+    return b
+
+
+for _k in range(5):
+    CASES.append(Case(f"flip-draco-{_k}", _flip("husky_draco.glb", lambda js: js["meshes"][0]["primitives"][0][
+        "extensions"]["KHR_draco_mesh_compression"]["bufferView"], _k), "any"))  # fmt: skip
+    CASES.append(Case(f"flip-meshopt-{_k}", _flip("cactus_meshopt.glb", lambda js, k=_k: k, _k), "any"))
 _rep("integral-float-counts", lambda js, b: [a.update(count=float(a["count"])) for a in js["accessors"]], "")
 CASES[-1].expect = "ok"
 
@@ -757,7 +805,7 @@ def test_corpus_is_large_and_seeded():
     names = [c.name for c in CASES]
     assert len(names) == len(set(names)) and len(names) >= 150, len(names)
     kinds = {c.expect for c in CASES}
-    assert kinds == {"error", "repair", "ok"}
+    assert kinds == {"error", "repair", "ok", "any"}
 
 
 @pytest.mark.parametrize("name", [c.name for c in CASES])
@@ -769,7 +817,7 @@ def test_hostile_case(corpus, name):
     assert not res["opened_sentinel"], res["opened_sentinel"]
     texts = [res.get("line", "")] + res["warnings"]
     assert not any(SECRET.decode() in t for t in texts)
-    if c.expect == "error":
+    if c.expect == "error" or c.expect == "any" and res["kind"] == "error":
         assert res["kind"] == "error", (res, c)
         line = res["line"]
         assert "\n" not in line and "\r" not in line, line
