@@ -212,11 +212,14 @@ class RenderMeta:
 def load_render_meta(path: str | Path) -> RenderMeta:
     import json
 
+    from .io import read_text
+
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise AnimaSparkError(path, None, "render metadata does not exist; run stage=render first")
+    text = read_text(path, "camera.from_render", max_bytes=64 << 20)  # a FIFO or a device is refused, not read
     try:
-        d = json.loads(path.read_text())
+        d = json.loads(text)
         j = d["joints"]
         return RenderMeta(
             camera=Camera.from_dict(d["camera"]), names=[x["name"] for x in j],

@@ -1,16 +1,27 @@
-"""Small I/O helpers: atomic writes (temp name, then rename), JSON, PNG and mp4."""
+"""Small I/O helpers: atomic writes (temp name, then rename), JSON, PNG and mp4, and the one check
+every user file goes through before it is opened (`regular_file`).
+
+Shape legend: frames T H W 3 uint8 RGB (x right, y down).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .errors import AnimaSparkError
+
+# what atomic_path names its temp files: `.<stem>.<random>.tmp<suffix>` beside the target
+TEMP_GLOB = ".*.tmp*"
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -59,15 +70,59 @@ def write_png(path: str | Path, rgb: np.ndarray) -> None:
         tmp.write_bytes(buf.tobytes())
 
 
-def read_png(path: str | Path) -> np.ndarray:
+def read_png(path: str | Path, field: str | None = None) -> np.ndarray:
     import cv2
 
+    regular_file(path, field)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        from .errors import AnimaSparkError
-
-        raise AnimaSparkError(path, None, "expected a readable image file")
+        raise AnimaSparkError(path, field, "expected a readable image file")
     return img[..., ::-1].copy()
+
+
+def regular_file(path: str | Path, field: str | None) -> Path:
+    """`path` if it is a readable regular file; else the one-line error saying what it is instead
+    (reading /dev/zero never ends and a FIFO blocks, so neither may be opened)."""
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        raise AnimaSparkError(p, field, "file does not exist") from None
+    except NotADirectoryError:
+        raise AnimaSparkError(p, field, "file does not exist (a part of the path is a file, not a folder)") from None
+    except OSError as e:
+        raise AnimaSparkError(p, field, f"cannot read it ({e.strerror})") from None
+    kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode)
+            else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+            else "a socket" if stat.S_ISSOCK(st.st_mode) else None)  # fmt: skip
+    if kind is not None:
+        raise AnimaSparkError(p, field, f"expected a regular file, got {kind}")
+    if not os.access(p, os.R_OK):
+        raise AnimaSparkError(p, field, "cannot read it (permission denied)")
+    return p
+
+
+def read_text(path: str | Path, field: str | None, max_bytes: int = 1 << 20) -> str:
+    """A small UTF-8 text file (a BOM is dropped), refused past max_bytes."""
+    p = regular_file(path, field)
+    if p.stat().st_size > max_bytes:
+        raise AnimaSparkError(p, field, f"expected a text file of at most {max_bytes} bytes, got {p.stat().st_size}")
+    try:
+        return p.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise AnimaSparkError(p, field, f"expected UTF-8 text (byte {e.start} is not)") from None
+
+
+def sweep_temps(folder: str | Path) -> list[Path]:
+    """Remove atomic_path temp files a killed run left in `folder` (not recursive). Returns them."""
+    folder = Path(folder)
+    gone = []
+    if folder.is_dir():
+        for p in folder.glob(TEMP_GLOB):
+            if p.is_file() and not p.is_symlink():
+                p.unlink(missing_ok=True)
+                gone.append(p)
+    return gone
 
 
 def write_video(path: str | Path, frames: np.ndarray | list[np.ndarray], fps: float, crf: int = 18) -> None:
@@ -92,20 +147,74 @@ def write_video(path: str | Path, frames: np.ndarray | list[np.ndarray], fps: fl
             writer.close()
 
 
-def read_video(path: str | Path) -> tuple[np.ndarray, float]:
-    """Returns (frames T H W 3 uint8 RGB, fps)."""
+@dataclass
+class VideoInfo:
+    """What the container says: fps, frame size (width, height), frame count (None if unknown)."""
+
+    fps: float
+    width: int
+    height: int
+    nframes: int | None
+
+
+# a decoded source frame larger than this is refused before it is read (a 8K frame is 100 MB)
+MAX_SOURCE_FRAME_BYTES = 8192 * 8192 * 3
+
+
+@contextlib.contextmanager
+def open_video(path: str | Path, field: str | None = "video.path") -> Iterator[tuple[VideoInfo, Iterator[np.ndarray]]]:
+    """Stream a video: (info, frames) with frames decoded one at a time (H W 3 uint8 RGB), so a caller
+    keeps only what it needs. Undecodable input is the one-line error."""
     import imageio.v2 as imageio
 
-    from .errors import AnimaSparkError
-
-    path = Path(path)
-    if not path.is_file():
-        raise AnimaSparkError(path, None, "video file does not exist")
+    path = regular_file(path, field)
     try:
         reader = imageio.get_reader(str(path), format="FFMPEG")
-        fps = float(reader.get_meta_data().get("fps", 16.0))
-        frames = np.stack([np.asarray(f) for f in reader])
-        reader.close()
+        meta = reader.get_meta_data()
     except Exception as e:
-        raise AnimaSparkError(path, None, f"expected a decodable video ({type(e).__name__}: {e})") from e
-    return frames, fps
+        raise AnimaSparkError(path, field, f"expected a decodable video ({_why(e)})") from None
+    try:
+        fps = float(meta.get("fps") or 0.0)
+        w, h = (int(v) for v in meta.get("size") or (0, 0))
+        n = meta.get("nframes")
+        n = int(n) if isinstance(n, (int, float)) and np.isfinite(n) and n > 0 else None
+        if not (np.isfinite(fps) and fps > 0):
+            raise AnimaSparkError(path, field, f"expected a video with a positive frame rate, got {fps}")
+        if w <= 0 or h <= 0 or w * h * 3 > MAX_SOURCE_FRAME_BYTES:
+            raise AnimaSparkError(path, field, f"expected a frame size of at most 8192x8192, got {w}x{h}")
+
+        def frames() -> Iterator[np.ndarray]:
+            try:
+                for f in reader:
+                    yield np.asarray(f)
+            except AnimaSparkError:
+                raise
+            except Exception as e:
+                raise AnimaSparkError(path, field, f"expected a decodable video ({_why(e)})") from None
+
+        yield VideoInfo(fps, w, h, n), frames()
+    finally:
+        reader.close()
+
+
+def _why(e: Exception) -> str:
+    first = (str(e).strip().splitlines() or [""])[0][:200]
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
+def read_video(path: str | Path, field: str | None = "video.path",
+               max_bytes: int | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
+    """Returns (frames T H W 3 uint8 RGB, fps); refused past max_bytes (config.MAX_VIDEO_BYTES)."""
+    from .config import MAX_VIDEO_BYTES
+
+    cap = MAX_VIDEO_BYTES if max_bytes is None else max_bytes
+    out: list[np.ndarray] = []
+    with open_video(path, field) as (info, frames):
+        for f in frames:
+            out.append(f)
+            if len(out) * f.nbytes > cap:
+                raise AnimaSparkError(path, field, f"expected a video of at most {cap >> 20} MiB of frames "
+                                      f"({len(out) - 1} frames at {info.width}x{info.height})")  # fmt: skip
+    if not out:
+        raise AnimaSparkError(path, field, "expected a decodable video (no frames)")
+    return np.stack(out), info.fps

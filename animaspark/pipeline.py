@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import CameraConfig, ExportConfig, ModelConfig, RenderConfig, from_dict
+from .config import CameraConfig, ExportConfig, ModelConfig, RenderConfig, check_video_size, from_dict, option
 from .errors import AnimaSparkError
 from .io import atomic_path, write_json, write_png, write_video
 from .kinematics import KinematicsConfig
@@ -58,12 +58,6 @@ class RunConfig:
     cache: bool = True  # reuse stages whose inputs and config are unchanged (run_dir/.cache)
 
 
-def _int(v: Any, field_: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise AnimaSparkError("config", field_, f"expected an integer, got {v!r}")
-    return v
-
-
 def video_config(d: dict | None):
     """The video group's dataclass depends on its backend (their keys differ)."""
     d = dict(d or {})
@@ -83,9 +77,7 @@ def video_config(d: dict | None):
 
 
 def parse_config(cfg: dict[str, Any]) -> RunConfig:
-    stage = str(cfg.get("stage", STAGES[-1]))
-    if stage not in STAGES:
-        raise AnimaSparkError("config", "stage", f"expected one of {', '.join(STAGES)}, got {stage!r}")
+    stage = option(cfg, "stage", str, STAGES[-1], choices=STAGES)
     rc = RunConfig(
         model=from_dict(ModelConfig, cfg.get("model"), "model"),
         camera=from_dict(CameraConfig, cfg.get("camera"), "camera"),
@@ -97,13 +89,19 @@ def parse_config(cfg: dict[str, Any]) -> RunConfig:
         export=from_dict(ExportConfig, cfg.get("export"), "export"),
         quality=from_dict(QualityConfig, cfg.get("quality"), "quality"),
         stage=stage,
-        prompt=str(cfg.get("prompt") or ""),
-        seed=int(cfg.get("seed", 0)),
-        progress=bool(cfg.get("progress", True)),
-        num_candidates=_int(cfg.get("num_candidates", 1), "num_candidates"),
-        quality_gate=bool(cfg.get("quality_gate", True)),
-        cache=bool(cfg.get("cache", True)),
+        prompt=read_prompt(cfg),
+        seed=option(cfg, "seed", int, 0, ge=0, lt=2**32),
+        progress=option(cfg, "progress", bool, True),
+        num_candidates=option(cfg, "num_candidates", int, 1, ge=1, le=64),
+        quality_gate=option(cfg, "quality_gate", bool, True),
+        cache=option(cfg, "cache", bool, True),
     )
+    # frames are decoded at the render's size (and at the video model's before that): refuse what
+    # cannot be held before anything is allocated
+    n = getattr(rc.video, "num_frames", 0)
+    check_video_size(n, rc.render.width, rc.render.height)
+    if hasattr(rc.video, "width") and hasattr(rc.video, "height"):
+        check_video_size(n, rc.video.width, rc.video.height)
     needs_prompt = rc.video.backend in ("synthetic", "tiny", "wan22_ti2v_5b", "wan22_i2v_a14b")
     if needs_prompt and STAGES.index(stage) >= STAGES.index("video") and not rc.prompt.strip():
         if not getattr(rc.video, "motion", ""):
@@ -112,6 +110,23 @@ def parse_config(cfg: dict[str, Any]) -> RunConfig:
             )
     rc.model.path = str(resolve_input(rc.model.path, "model.path"))
     return rc
+
+
+def read_prompt(cfg: dict[str, Any]) -> str:
+    """`prompt`, or the UTF-8 text of `prompt_file` (for prompts with commas, colons or any script,
+    which Hydra's override grammar would otherwise need quoted)."""
+    from .io import read_text
+
+    prompt = option(cfg, "prompt", str, "")
+    path = option(cfg, "prompt_file", str, "")
+    if not path:
+        return prompt
+    if prompt:
+        raise AnimaSparkError("config", "prompt_file", "expected either prompt or prompt_file, got both")
+    text = read_text(resolve_input(path, "prompt_file"), "prompt_file", max_bytes=1 << 16).strip()
+    if not text:
+        raise AnimaSparkError(path, "prompt_file", "expected a text prompt, got an empty file")
+    return " ".join(text.split())  # one line: the prompt goes into logs, report.json and the video model
 
 
 class _Timer:
@@ -130,10 +145,7 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
 
     Stages whose inputs and config did not change since the last run in the same directory are
     reused (cache.py); report['cache'] says which."""
-    import json
-
-    from .cache import StageCache, digest
-    from .conditioning import file_sha256
+    from .cache import StageCache, digest, path_digest
     from .rig import load_rig
 
     rc = parse_config(cfg)
@@ -147,11 +159,13 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     with timer("load"):
         rig = load_rig(rc.model.path)
     ref_video = rc.video if rc.video.backend == "reference" else None
-    key_render = digest("render", file_sha256(rc.model.path), rc.model, rc.camera, rc.render,
+    key_render = digest("render", path_digest(rc.model.path), rc.model, rc.camera, rc.render,
                         rc.prompt if rc.camera.view in ("", "auto") else "", ref_video)  # fmt: skip
     st = _State(rc, rig, run_dir, cache, timer, report, stop)
-    if cache.hit("render", key_render, ["conditioning.png", "render.json"]):
-        st.meta = json.loads((run_dir / "render.json").read_text())
+    render_out = ["conditioning.png", "render.json"]
+    cached = cache.hit("render", key_render, render_out) and cache.load("render", lambda: _read_render(run_dir))
+    if cached:
+        st.meta = cached
         rc.model.base_pose = st.meta["model"]["base_pose"]
         rc.camera.view = st.meta["view"]["requested"] if rc.camera.view in ("", "auto") else rc.camera.view
     else:
@@ -160,7 +174,7 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
         run_dir.mkdir(parents=True, exist_ok=True)
         write_png(run_dir / "conditioning.png", st.cond.image)
         write_json(run_dir / "render.json", st.meta)
-        cache.store("render", key_render)
+        cache.store("render", key_render, render_out)
     meta = st.meta
     log.info("view %s (%s), %d joints drawn, alpha %.5f world/px", meta["view"]["resolved"], meta["view"]["rule"],
              len(meta["joints"]), meta["alpha"])  # fmt: skip
@@ -173,10 +187,14 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
     try:
         if stop >= STAGES.index("video"):
             _after_render(st, key_render)
+    except AnimaSparkError as e:
+        if getattr(e, "keep", ()):  # a quality-gate stop: the scores are what the user gets
+            write_json(run_dir / "report.json", report)
+        raise  # else an earlier run's report.json stays as it was
     finally:
         if st.cond is not None:
             st.cond.renderer.close()
-        write_json(run_dir / "report.json", report)
+    write_json(run_dir / "report.json", report)
     return report
 
 
@@ -254,8 +272,9 @@ def prepare_conditioning(rc: RunConfig, rig, stop: int = len(STAGES) - 1):
     return cond, meta
 
 
-def make_video(rc: RunConfig, rig, cond, seed: int):
-    """Stage 2: one video from the conditioning image and the prompt, by the configured backend."""
+def make_video(rc: RunConfig, rig, cond, seed: int, meta: dict | None = None):
+    """Stage 2: one video from the conditioning image and the prompt, by the configured backend.
+    meta: render.json's content (video=file registers its frame 0 to the image it describes)."""
     from .video import load_file_video, render_reference
 
     b = rc.video.backend
@@ -263,7 +282,8 @@ def make_video(rc: RunConfig, rig, cond, seed: int):
         return render_reference(rig, cond.renderer, rc.video, progress=rc.progress)
     if b == "file":
         return load_file_video(resolve_input(rc.video.path, "video.path"), cond.camera.width, cond.camera.height,
-                               cond.image, rc.video.frame0_psnr_warn)  # fmt: skip
+                               cond.image, rc.video.frame0_psnr_warn, meta=meta, num_frames=rc.video.num_frames,
+                               register=rc.video.register)  # fmt: skip
     if b == "synthetic":
         from .synthetic import generate_motion, parse_motion
 
@@ -299,7 +319,6 @@ def _after_render(st: _State, key_render: str) -> None:
     import json
 
     from .cache import digest
-    from .video import VideoResult
 
     rc, rig, run_dir, cache, timer, report, stop = st.rc, st.rig, st.run_dir, st.cache, st.timer, st.report, st.stop
     meta = st.meta
@@ -311,10 +330,10 @@ def _after_render(st: _State, key_render: str) -> None:
                        rc.tracker if K > 1 else None)  # fmt: skip
     vcache = cache.path("video.npz")
     ex = None
-    if cache.hit("video", key_video, ["video.mp4", ".cache/video.npz"]):
-        with np.load(vcache, allow_pickle=False) as z:
-            video = VideoResult(z["frames"], float(z["fps"]), str(z["backend"]), json.loads(str(z["info"])))
-            extra = json.loads(str(z["extra"]))
+    video_out = ["video.mp4", ".cache/video.npz"]
+    cached = cache.hit("video", key_video, video_out) and cache.load("video", lambda: _load_video(vcache))
+    if cached:
+        video, extra = cached
         seed = extra["seed"]
         report.update({k: v for k, v in extra.items() if k in ("candidates", "chosen_candidate")})
     else:
@@ -325,7 +344,7 @@ def _after_render(st: _State, key_render: str) -> None:
             np.savez_compressed(f, frames=video.frames, fps=video.fps, backend=video.backend,
                                 info=json.dumps(_jsonable(video.info)), extra=json.dumps(extra))  # fmt: skip
         write_video(run_dir / "video.mp4", video.frames, video.fps, crf=getattr(rc.video, "crf", 18))
-        cache.store("video", key_video)
+        cache.store("video", key_video, video_out)
     report["video"] = {"backend": video.backend, "frames": int(len(video.frames)), "fps": video.fps, "seed": seed,
                        **{k: v for k, v in video.info.items() if k != "times_s"}}  # fmt: skip
     if video.backend == "synthetic":
@@ -337,14 +356,15 @@ def _after_render(st: _State, key_render: str) -> None:
     # ------------------------------------------------------------------ track
     key_track = digest("track", key_video, rc.tracker)
     tcache = cache.path("track.npz")
-    if cache.hit("track", key_track, [".cache/track.npz"]):
-        tracks, det, track_report = _load_tracks(tcache)
+    cached = cache.hit("track", key_track, [".cache/track.npz"]) and cache.load("track", lambda: _load_tracks(tcache))
+    if cached:
+        tracks, det, track_report = cached
     else:
         if ex is None:
             ex = extract_motion(frames, meta, rig, st.base_local, st.camera, rc, timer, STAGES.index("track"))
         tracks, det, track_report = ex.tracks, ex.detection, ex.report["track"]
         _save_tracks(tcache, tracks, det, track_report)
-        cache.store("track", key_track)
+        cache.store("track", key_track, [".cache/track.npz"])
     report["track"] = track_report
     parents = np.array([j["parent"] for j in meta["joints"]], dtype=np.int64)
     # ------------------------------------------------------------------ kinematics, lift, export
@@ -353,8 +373,13 @@ def _after_render(st: _State, key_render: str) -> None:
     if stop == STAGES.index("export"):
         outputs += ["animation.glb"] + (["animation.bvh"] if rc.export.bvh else [])
         outputs += ["preview.mp4", "contact_sheet.png"] if rc.export.preview else []
-    if cache.hit("motion", key_rest, outputs + [".cache/motion_report.json"]):
-        report.update(json.loads(cache.path("motion_report.json").read_text()))
+        outputs += ["viewer.html"]
+    outputs += [".cache/motion_report.json"]
+    cached = cache.hit("motion", key_rest, outputs) and cache.load(
+        "motion", lambda: _json_object(cache.path("motion_report.json"))
+    )
+    if cached:
+        report.update(cached)
         return
     motion_report: dict[str, Any] = {}
     if ex is None or ex.tracks is not tracks or ex.lift is None:
@@ -388,9 +413,10 @@ def _after_render(st: _State, key_render: str) -> None:
                 side = np.concatenate([frames, seq.frames], axis=2)
                 write_video(run_dir / "preview.mp4", side, video.fps, crf=getattr(rc.video, "crf", 18))
                 write_png(run_dir / "contact_sheet.png", contact_sheet(frames, seq.frames, rc.export.sheet_frames))
+
     report.update(motion_report)
     write_json(cache.path("motion_report.json"), motion_report)
-    cache.store("motion", key_rest)
+    cache.store("motion", key_rest, outputs)
 
 
 def _choose_video(st: _State):
@@ -407,7 +433,7 @@ def _choose_video(st: _State):
     for k in range(K):
         seed = rc.seed + k
         with timer("video"):
-            video = make_video(rc, st.rig, cond, seed)
+            video = make_video(rc, st.rig, cond, seed, st.meta)
         if K > 1:
             write_video(st.run_dir / "candidates" / f"video_{k}.mp4", video.frames, video.fps, crf=18)
         if st.stop < STAGES.index("track"):
@@ -420,15 +446,62 @@ def _choose_video(st: _State):
         candidates.append((q, video, ex, seed))
     report["candidates"] = [{"index": i, "seed": sd, **q.as_dict()} for i, (q, _, _, sd) in enumerate(candidates)]
     passing = [c for c in candidates if c[0].ok]
-    # the gate is for generated videos; a reference or user video is scored and reported, not refused
-    if not passing and rc.quality_gate and rc.video.backend not in ("reference", "file"):
-        lines = "; ".join(f"seed {sd}: score {q.total:.2f}, fails {', '.join(q.failures())}"
-                          for q, _, _, sd in candidates)  # fmt: skip
-        raise AnimaSparkError("video", "candidates", f"no candidate passed the quality checks ({lines}); "
-                              "try a larger num_candidates, another seed, or quality_gate=false")  # fmt: skip
+    # the gate is for generated and user videos; a reference video (the ground truth) is scored, not refused
+    if not passing and rc.quality_gate and rc.video.backend != "reference":
+        if rc.video.backend == "file":
+            q = candidates[0][0]
+            err = AnimaSparkError(rc.video.path, "quality", f"the video fails the quality checks (score {q.total:.2f}, "
+                                  f"fails {', '.join(q.failures())}; scores in report.json); quality_gate=false "
+                                  "uses it anyway")  # fmt: skip
+        else:
+            lines = "; ".join(f"seed {sd}: score {q.total:.2f}, fails {', '.join(q.failures())}"
+                              for q, _, _, sd in candidates)  # fmt: skip
+            err = AnimaSparkError("video", "candidates", f"no candidate passed the quality checks ({lines}); "
+                                  "try a larger num_candidates, another seed, or quality_gate=false")  # fmt: skip
+        err.keep = ("report.json", "candidates")  # the scores (and the candidates) stay for the user to look at
+        raise err
     q, video, ex, seed = max(passing or candidates, key=lambda c: c[0].total)
+    if rc.quality_gate and not q.passed.get("frame0_found", True):
+        # joints not found in frame 0 have no motion to export, whatever the backend (reference included)
+        shown = q.values["frame0_found"]
+        err = AnimaSparkError("video", "frame 0", f"found {shown:.0%} of the joints the conditioning image shows, "
+                              f"expected at least {rc.quality.min_frame0_found:.0%} (quality.min_frame0_found); "
+                              "nothing exported; quality_gate=false goes on anyway")  # fmt: skip
+        err.keep = ("report.json",)
+        raise err
     report["chosen_candidate"] = {"seed": seed, "score": q.total, "passed": q.ok}
     return video, ex, seed
+
+
+def _json_object(path: Path) -> dict:
+    import json
+
+    d = json.loads(path.read_text())
+    if not isinstance(d, dict):
+        raise ValueError(f"{path.name}: expected a JSON object")
+    return d
+
+
+def _read_render(run_dir: Path) -> dict:
+    """render.json of an earlier run, with what the later stages read from it present."""
+    meta = _json_object(run_dir / "render.json")
+    # a KeyError or TypeError here sends the stage to be recomputed (StageCache.load)
+    _ = meta["model"]["base_pose"], meta["view"]["requested"], meta["camera"], float(meta["alpha"])
+    _ = [(j["color"], j["pixel"], j["parent"], j["rig_joint"], j["name"]) for j in meta["joints"]]
+    return meta
+
+
+def _load_video(path: Path):
+    import json
+
+    from .video import VideoResult
+
+    with np.load(path, allow_pickle=False) as z:
+        video = VideoResult(z["frames"], float(z["fps"]), str(z["backend"]), json.loads(str(z["info"])))
+        extra = json.loads(str(z["extra"]))
+    if video.frames.ndim != 4 or video.frames.dtype != np.uint8:
+        raise ValueError("video.npz: expected frames T H W 3 uint8")
+    return video, extra
 
 
 def _save_tracks(path: Path, tracks, det, rep: dict) -> None:

@@ -9,12 +9,16 @@ Nothing downstream of this stage reads the clip: later stages see only the frame
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .config import rng
 from .errors import AnimaSparkError, warn
+
+log = logging.getLogger("animaspark")
 
 
 @dataclass
@@ -23,16 +27,19 @@ class VideoConfig:
 
     reference: clip (full name or the part after the armature prefix), num_frames at fps from the
     clip's start; loop wraps times past the clip's end back to its start (cyclic gaits).
-    file: path to an mp4; resized to the render frame size when it differs."""
+    file: path to an mp4, streamed: each frame is mapped into the render's frame as it is decoded
+    (registered to conditioning.png when `register`, else resized), and only the first num_frames
+    are kept (0: all, up to what config.MAX_VIDEO_BYTES holds)."""
 
     backend: str = "reference"
     clip: str = ""
-    num_frames: int = 49
-    fps: float = 16.0
+    num_frames: int = field(default=49, metadata=rng(ge=0, le=1_000_000))
+    fps: float = field(default=16.0, metadata=rng(gt=0.0, le=1000.0))
     loop: bool = True
     path: str = ""
-    frame0_psnr_warn: float = 22.0
-    crf: int = 18
+    frame0_psnr_warn: float = field(default=22.0, metadata=rng(ge=0.0, le=100.0))
+    register: bool = True  # file: fit a similarity transform from frame 0's disks to conditioning.png
+    crf: int = field(default=18, metadata=rng(ge=0, le=51))
     extra: dict = field(default_factory=dict)
 
 
@@ -42,10 +49,10 @@ class SyntheticConfig:
     multi-layer style. No video model is involved: the log and report say so."""
 
     backend: str = "synthetic"
-    num_frames: int = 49
-    fps: float = 16.0
+    num_frames: int = field(default=49, metadata=rng(ge=2, le=1_000_000))
+    fps: float = field(default=16.0, metadata=rng(gt=0.0, le=1000.0))
     motion: str = ""  # override the prompt's motion (walk, trot, gallop, flap, swim, slither, sway, jump, wave, ...)
-    crf: int = 18
+    crf: int = field(default=18, metadata=rng(ge=0, le=51))
 
 
 @dataclass
@@ -74,29 +81,100 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def load_file_video(path: str | Path, width: int, height: int, conditioning: np.ndarray | None,
-                    psnr_warn: float = 22.0) -> VideoResult:  # fmt: skip
-    """Read an mp4, resize to (width, height) if needed, compare frame 0 with the conditioning image."""
-    import cv2
+                    psnr_warn: float = 22.0, meta: dict | None = None, num_frames: int = 0,
+                    register: bool = True) -> VideoResult:  # fmt: skip
+    """Stream an mp4 into the render's frame (width, height): each frame is resized as it is decoded
+    (letterboxed when its aspect differs), mapped through frame 0's registration to the conditioning
+    image (register.py; needs render.json's `meta`), and only the first `num_frames` are kept (0:
+    all, refused past config.MAX_VIDEO_BYTES). Frame 0 is then compared with the conditioning image."""
+    from .config import MAX_VIDEO_BYTES
+    from .io import open_video
 
-    from .io import read_video
+    most = max(2, MAX_VIDEO_BYTES // (width * height * 3))
+    limit = num_frames if num_frames > 0 else most
+    too_long = (f"expected at most {most} frames at {width}x{height} ({MAX_VIDEO_BYTES >> 20} MiB); "
+                f"set video.num_frames={most} (or fewer) to use the video's first frames")  # fmt: skip
+    frames: list[np.ndarray] = []
+    info: dict = {"source": str(path)}
+    with open_video(path, "video.path") as (vi, stream):
+        info.update(source_size=[vi.width, vi.height], source_fps=vi.fps)
+        if num_frames == 0 and vi.nframes is not None and vi.nframes > 1.1 * most:
+            raise AnimaSparkError(path, "video.num_frames", f"the video has {vi.nframes} frames; {too_long}")
+        fit = _Fit(vi.width, vi.height, width, height, meta)
+        if fit.letterbox:
+            warn(path, "video.path", f"aspect {vi.width / vi.height:.3f} differs from the render's "
+                 f"{width / height:.3f}; scaled to fit and padded")  # fmt: skip
+        for f in stream:
+            if len(frames) == limit:
+                if num_frames == 0:
+                    raise AnimaSparkError(
+                        path, "video.num_frames", f"the video has more than {most} frames; {too_long}"
+                    )
+                info["truncated_to"] = num_frames  # the video goes on: only what the run needs is decoded
+                break
+            g = fit.resize(f)
+            if not frames and register and meta is not None:
+                from .register import register_frame0
 
-    frames, fps = read_video(path)
+                fit.registration = register_frame0(g, meta, str(path))
+                info["registration"] = fit.registration.as_dict()
+                if not fit.registration.identity:
+                    log.info("frame 0 registered to conditioning.png: scale %.3f, rotation %.2f deg, shift (%.1f, %.1f) px",
+                             fit.registration.scale, fit.registration.angle_deg, *fit.registration.shift_px)  # fmt: skip
+            frames.append(fit.register(g))
     if len(frames) < 2:
         raise AnimaSparkError(path, "video.path", f"expected a video of at least 2 frames, got {len(frames)}")
-    info: dict = {"source": str(path), "source_size": [int(frames.shape[2]), int(frames.shape[1])]}
-    if frames.shape[1:3] != (height, width):
-        src_aspect, dst_aspect = frames.shape[2] / frames.shape[1], width / height
-        if abs(src_aspect - dst_aspect) > 0.02:
-            warn(path, "video.path", f"aspect {src_aspect:.3f} differs from the render's {dst_aspect:.3f}; stretched")
-        frames = np.stack([cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA) for f in frames])
-        info["resized"] = True
+    if num_frames > len(frames):
+        log.info("video.num_frames=%d: the video has %d frames; using all of them", num_frames, len(frames))
+    info["resized"] = fit.resized
+    out = np.stack(frames)
+    del frames
     if conditioning is not None:
-        p = psnr(frames[0], conditioning)
+        p = psnr(out[0], conditioning)
         info["frame0_psnr_db"] = p
         if p < psnr_warn:
             warn(path, "frame 0", f"differs from the conditioning image (PSNR {p:.1f} dB < {psnr_warn} dB); "
                  "is model.base_pose the pose that frame 0 shows?")  # fmt: skip
-    return VideoResult(frames, fps, "file", info)
+    return VideoResult(out, vi.fps, "file", info)
+
+
+class _Fit:
+    """Source frame -> the render's frame: a plain resize when the aspects agree, else scaled to fit
+    and centred on the background colour; then the registration's similarity, if it moves anything."""
+
+    def __init__(self, sw: int, sh: int, width: int, height: int, meta: dict | None):
+        self.src, self.dst = (sw, sh), (width, height)
+        self.resized = (sw, sh) != (width, height)
+        self.letterbox = abs(sw / sh - width / height) > 0.02
+        bg = (meta or {}).get("style", {}).get("background", [1.0, 1.0, 1.0])
+        self.border = tuple(float(np.clip(round(255 * c), 0, 255)) for c in bg[:3])
+        self.registration = None
+
+    def resize(self, f: np.ndarray) -> np.ndarray:
+        import cv2
+
+        W, H = self.dst
+        if not self.resized:
+            return f
+        if not self.letterbox:
+            return cv2.resize(f, (W, H), interpolation=cv2.INTER_AREA)
+        s = min(W / self.src[0], H / self.src[1])
+        w, h = max(1, round(self.src[0] * s)), max(1, round(self.src[1] * s))
+        g = cv2.resize(f, (w, h), interpolation=cv2.INTER_AREA)
+        out = np.empty((H, W, 3), np.uint8)
+        out[:] = np.array(self.border, np.uint8)
+        x0, y0 = (W - w) // 2, (H - h) // 2
+        out[y0 : y0 + h, x0 : x0 + w] = g
+        return out
+
+    def register(self, g: np.ndarray) -> np.ndarray:
+        import cv2
+
+        r = self.registration
+        if r is None or r.identity:
+            return g
+        return cv2.warpAffine(g, r.matrix, self.dst, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=self.border)  # fmt: skip
 
 
 def render_reference(rig, renderer, cfg: VideoConfig, progress: bool = True) -> VideoResult:

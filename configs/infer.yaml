@@ -12,7 +12,8 @@ defaults:
   - quality: default
   - _self_
 
-prompt: ""            # the motion to make, e.g. "a dog walking"
+prompt: ""            # the motion to make, e.g. "a dog walking"; commas, colons, non-ASCII: 'prompt="..."'
+prompt_file: ""       # or a UTF-8 text file holding the prompt (long or non-ASCII prompts)
 num_candidates: 1     # generate K videos (seeds seed..seed+K-1), keep the best by the quality checks
 quality_gate: true    # stop with the scores when no candidate passes
 cache: true           # reuse stages whose inputs and config are unchanged (run dir .cache/)

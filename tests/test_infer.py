@@ -76,12 +76,13 @@ def test_file_backend_from_the_reference_mp4(fox_run, tmp_path):
         json.loads((out / "render.json").read_text())["camera"]
         == json.loads((fox_run / "render.json").read_text())["camera"]
     )
-    # frame 0 showing another pose than model.base_pose is flagged
+    # frame 0 showing another pose than model.base_pose cannot be registered to the conditioning image
     out2 = tmp_path / "file2"
     r2 = run_cli([f"model.path={asset('fox_quaternius.glb')}", "video=file", f"video.path={fox_run / 'video.mp4'}",
                   "model.base_pose=rest", f"camera.from_render={fox_run / 'render.json'}", "stage=video", "progress=false",
                   f"hydra.run.dir={out2}"])  # fmt: skip
-    assert r2.returncode == 0 and "differs from the conditioning image" in r2.stderr
+    assert r2.returncode == 2 and "frame 0: cannot register it" in r2.stderr and "model.base_pose" in r2.stderr
+    assert "Traceback" not in r2.stderr and not out2.exists()
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,7 @@ joint_radius: 0.012     # disk radius, fraction of the frame height
 bone_width: 0.005       # bone line width, fraction of the frame height
 bone_color: [0.5, 0.5, 0.5]
 joints: deform          # deform: joints that move the mesh (drops IK/pole targets) | all
+max_joints: 500         # rigs with more joints are refused at load, before their data is read
 colors:                 # paper's max-min distance scheme
   seed: 0
   n_candidates: 20000
