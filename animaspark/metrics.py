@@ -14,13 +14,15 @@ Weight-free (no checkpoints):
     foot_skating      mean horizontal speed of foot joints (by name) on frames where they are near the ground
                       (within 2% of the skeleton size of their lowest height), / skeleton size, in 1/s.
 
-VBench figures (subject_consistency, motion_smoothness, aesthetic_quality, imaging_quality) need checkpoints
-from a local folder in VBench's cache layout (default ~/.cache/vbench, override with VBENCH_CACHE_DIR).
-A figure whose checkpoint or package is absent is reported as {"value": None, "reason": ...}: never invented.
+VBench figures (subject_consistency, motion_smoothness, aesthetic_quality, imaging_quality; each 0..1) come from
+VBench itself, run in its own venv through its CLI (`vbench evaluate ... --load_ckpt_from_local True`), one
+dimension per call, with VBENCH_CACHE_DIR (default ~/.cache/vbench) set in the child before vbench is imported.
+VBENCH_CHECKPOINTS lists the files of VBench's own download layout each dimension needs; a figure whose files or
+CLI are absent, or whose run fails, is {"value": None, "reason": ...}: never invented.
 The scoring formulas are here too (testable without weights): subject_consistency_from_features on
     feats   T D         per-frame features (DINO ViT-B/16 CLS in VBench)
 and motion_smoothness_from_interpolation on frames (T H W 3) and the interpolator's odd frames (T//2 H W 3).
-The networks themselves (DINO, AMT-S, CLIP ViT-L/14 + LAION head, MUSIQ) come only from the vbench package.
+The networks themselves (DINO, AMT-S, CLIP ViT-L/14 + LAION head, MUSIQ) come only from VBench.
 """
 
 from __future__ import annotations
@@ -32,13 +34,29 @@ import numpy as np
 
 # VBench's cache layout: the files each dimension loads (relative to the cache dir).
 VBENCH_CHECKPOINTS: dict[str, list[str]] = {
-    "subject_consistency": ["dino_model/dino_vitb16_full.pth"],  # DINO ViT-B/16
+    # DINO ViT-B/16: the weights and a clone of facebookresearch/dino (torch.hub.load(..., source="local"))
+    "subject_consistency": [
+        "dino_model/dino_vitbase16_pretrain.pth",
+        "dino_model/facebookresearch_dino_main/hubconf.py",
+    ],
     "motion_smoothness": ["amt_model/amt-s.pth"],  # AMT-S frame interpolation
     "aesthetic_quality": ["aesthetic_model/emb_reader/sa_0_4_vit_l_14_linear.pth", "clip_model/ViT-L-14.pt"],
     "imaging_quality": ["pyiqa_model/musiq_spaq_ckpt-358bb6af.pth"],  # MUSIQ
 }
 
 _FOOT_WORDS = ("foot", "toe", "paw", "hoof", "heel")
+_REPO = Path(__file__).resolve().parents[1]
+
+# The paper's Table 1 (VBench, 0..1, higher is better). Its "appearance quality" is no VBench dimension name; we
+# compare it with aesthetic_quality (LAION aesthetic predictor on CLIP ViT-L/14): VBench's own words for that
+# dimension are the appearance a human judges (layout, colour, realism), while imaging_quality (MUSIQ) scores
+# distortions (noise, blur, over-exposure) that a clean render hardly has; both are reported, the table
+# row pairs appearance with aesthetic.
+PAPER_TABLE1: dict[str, dict[str, float]] = {
+    "AnimaSpark (paper)": {"subject_consistency": 0.9472, "motion_smoothness": 0.9954, "aesthetic_quality": 0.5243},
+    "Puppeteer (paper)": {"subject_consistency": 0.9297, "motion_smoothness": 0.9806, "aesthetic_quality": 0.5196},
+}
+APPEARANCE_DIMENSION = "aesthetic_quality"
 
 
 def missing(reason: str) -> dict:
@@ -115,6 +133,26 @@ def motion_metrics(pos: np.ndarray, parents: np.ndarray, dt: float, names: list[
     return out
 
 
+def eval_row(ev: dict) -> dict:
+    """The flat table row of one eval.json (scripts/evaluate.py): run, frames, the weight-free figures, the
+    VBench values (None where missing) and the round-trip figures (rt_*) of reference runs."""
+    if "error" in ev:
+        return {"run": ev["run"], "error": ev["error"]}
+    m = ev["motion"]
+    fs = m["foot_skating"]["value"]
+    r = {"run": ev["run"], "frames": ev["frames"], "joint_jitter": round(m["joint_jitter"], 5),
+         "bone_drift_mean": round(m["bone_length_drift"]["mean"], 6), "bone_drift_max": round(m["bone_length_drift"]["max"], 6),
+         "foot_skating": None if fs is None else round(fs, 5)}  # fmt: skip
+    for k, v in ev.get("vbench", {}).items():
+        r[k] = None if v["value"] is None else round(v["value"], 5)
+    rt = ev.get("roundtrip")
+    if rt and rt.get("value", 0) is not None:
+        for k in ("recovery3d", "recovery2d", "err3d", "err2d", "gap3d"):
+            if k in rt:
+                r[f"rt_{k}"] = round(rt[k], 4)
+    return r
+
+
 # ============================================================================ VBench
 def subject_consistency_from_features(feats: np.ndarray) -> float:
     """VBench's subject-consistency formula on per-frame features (T, D) (DINO ViT-B/16 in VBench):
@@ -138,55 +176,116 @@ def motion_smoothness_from_interpolation(frames: np.ndarray, interpolated: np.nd
 
 
 def vbench_cache_dir() -> Path:
-    """VBENCH_CACHE_DIR, else ~/.cache/vbench (VBench's own default)."""
+    """VBENCH_CACHE_DIR, else ~/.cache/vbench (VBench's own default, vbench/utils.py)."""
     return Path(os.environ.get("VBENCH_CACHE_DIR") or Path.home() / ".cache" / "vbench").expanduser()
 
 
-def _vbench_installed() -> bool:
-    import importlib.util
+def torch_hub_dir() -> Path:
+    """torch.hub's folder ($TORCH_HOME/hub, else ~/.cache/torch/hub), where DINO's hubconf looks for its weights."""
+    home = os.environ.get("TORCH_HOME") or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torch"
+    return Path(home).expanduser() / "hub"
 
-    return importlib.util.find_spec("vbench") is not None
+
+def vbench_cli() -> Path | None:
+    """The `vbench` command of VBench's own venv: $VBENCH_CLI, else <repo>/.venv-vbench/bin/vbench, else PATH."""
+    import shutil
+
+    env = os.environ.get("VBENCH_CLI")
+    if env:
+        return Path(env) if Path(env).is_file() else None
+    local = _REPO / ".venv-vbench" / "bin" / "vbench"
+    if local.is_file():
+        return local
+    found = shutil.which("vbench")
+    return Path(found) if found else None
 
 
-def vbench_metrics(video: Path, cache: Path | None = None, device: str = "cpu",
-                   dimensions: list[str] | None = None) -> dict:  # fmt: skip
+def missing_checkpoints(dimension: str, cache: Path) -> list[Path]:
+    """The files of VBENCH_CHECKPOINTS[dimension] that are not under cache."""
+    return [cache / f for f in VBENCH_CHECKPOINTS[dimension] if not (cache / f).is_file()]
+
+
+def vbench_command(cli: Path, videos: Path, dimension: str, out_dir: Path) -> list[str]:
+    """One dimension through VBench's CLI, local checkpoints only. (vbench 0.1.5's CLI has no --device: it
+    launches torch.distributed.run on CUDA; --load_ckpt_from_local is argparse type=bool, so "True".)"""
+    return [str(cli), "evaluate", "--videos_path", str(videos), "--dimension", dimension, "--mode", "custom_input",
+            "--load_ckpt_from_local", "True", "--output_path", str(out_dir)]  # fmt: skip
+
+
+def vbench_env(cli: Path, cache: Path, torch_home: Path) -> dict[str, str]:
+    """The child's environment: VBENCH_CACHE_DIR set before vbench is imported (it reads it once, at import),
+    TORCH_HOME for DINO's hub checkpoint, and the CLI's venv first on PATH (the CLI runs `python -m ...`)."""
+    env = dict(os.environ, VBENCH_CACHE_DIR=str(cache), TORCH_HOME=str(torch_home))
+    env["PATH"] = os.pathsep.join([str(cli.parent), env.get("PATH", "")])
+    env.pop("PYTHONPATH", None)  # nothing of this project's environment leaks into VBench's
+    return env
+
+
+def _torch_home_for_dino(cache: Path, tmp: Path) -> Path:
+    """A TORCH_HOME whose hub/checkpoints/ holds the user's own hub checkpoints plus VBench's DINO weights.
+
+    DINO's hubconf (dino_vitb16, pretrained) calls torch.hub.load_state_dict_from_url, which reads
+    <TORCH_HOME>/hub/checkpoints/dino_vitbase16_pretrain.pth and downloads when absent; VBench's local mode
+    keeps the file in <cache>/dino_model/ instead. Links, no copies."""
+    home = tmp / "torch_home"
+    ck = home / "hub" / "checkpoints"
+    ck.mkdir(parents=True, exist_ok=True)
+    user = torch_hub_dir() / "checkpoints"
+    if user.is_dir():
+        for f in user.iterdir():
+            (ck / f.name).symlink_to(f.resolve())
+    dino = cache / VBENCH_CHECKPOINTS["subject_consistency"][0]
+    if dino.is_file() and not (ck / dino.name).exists():
+        (ck / dino.name).symlink_to(dino.resolve())
+    return home
+
+
+def vbench_metrics(video: Path, cache: Path | None = None, device: str = "cuda", dimensions: list[str] | None = None,
+                   timeout: float = 3600.0) -> dict:  # fmt: skip
     """VBench scores of one mp4 (the re-rendered model), each {"value", ...} or {"value": None, "reason"}.
 
-    Runs VBench's own code (the `vbench` package, mode custom_input) where it and the checkpoints exist;
-    this module carries no reimplementation of DINO / AMT / CLIP / MUSIQ, so without the package a figure
-    is reported missing."""
-    cache = vbench_cache_dir() if cache is None else Path(cache)
-    dims = dimensions or list(VBENCH_CHECKPOINTS)
-    out: dict = {}
-    runnable = []
-    for d in dims:
-        absent = [f for f in VBENCH_CHECKPOINTS[d] if not (cache / f).is_file()]
-        if absent:
-            out[d] = missing(f"checkpoint not found: {', '.join(str(cache / f) for f in absent)}")
-        elif not _vbench_installed():
-            out[d] = missing("vbench package not installed (pip install vbench); no reimplementation here")
-        else:
-            runnable.append(d)
-    if runnable:
-        out.update(_run_vbench(Path(video), cache, device, runnable))
-    return out
-
-
-def _run_vbench(video: Path, cache: Path, device: str, dims: list[str]) -> dict:  # pragma: no cover - needs weights
+    VBench runs in its own venv through its CLI (it pins numpy<2 and transformers==4.33.2, which this project's
+    environment cannot hold), one dimension per call so that one failure leaves the others standing, with
+    local checkpoints only (never a download). device: kept for the caller's record; vbench 0.1.5 runs CUDA."""
     import json
+    import subprocess
     import tempfile
 
-    os.environ["VBENCH_CACHE_DIR"] = str(cache)
-    try:
-        import torch
-        from vbench import VBench
-
-        with tempfile.TemporaryDirectory() as tmp:
-            full_info = Path(tmp) / "full_info.json"
-            full_info.write_text("[]")
-            vb = VBench(torch.device(device), str(full_info), tmp)
-            vb.evaluate(videos_path=str(video), name="animaspark", dimension_list=dims, mode="custom_input")
-            res = json.loads((Path(tmp) / "animaspark_eval_results.json").read_text())
-        return {d: {"value": float(res[d][0]), "source": "vbench"} for d in dims}
-    except Exception as e:  # report, never invent
-        return {d: missing(f"vbench failed: {type(e).__name__}: {e}") for d in dims}
+    cache = vbench_cache_dir() if cache is None else Path(cache)
+    dims = dimensions or list(VBENCH_CHECKPOINTS)
+    cli = vbench_cli()
+    out: dict = {}
+    for d in dims:
+        absent = missing_checkpoints(d, cache)
+        if absent:
+            out[d] = missing(f"checkpoint not found: {', '.join(map(str, absent))}")
+        elif cli is None:
+            out[d] = missing("vbench CLI not found (ANIMASPARK_VBENCH=1 bash scripts/setup.sh makes .venv-vbench, "
+                             "or set VBENCH_CLI); no reimplementation here")  # fmt: skip
+    todo = [d for d in dims if d not in out]
+    if not todo:
+        return out
+    with tempfile.TemporaryDirectory(prefix="animaspark_vbench_") as tmp_s:
+        tmp = Path(tmp_s)
+        videos = tmp / "videos"  # custom_input reads a folder: only this video in it
+        videos.mkdir()
+        (videos / "animaspark.mp4").symlink_to(Path(video).resolve())
+        env = vbench_env(cli, cache, _torch_home_for_dino(cache, tmp))
+        for d in todo:
+            res_dir = tmp / f"results_{d}"
+            res_dir.mkdir()
+            try:
+                r = subprocess.run(vbench_command(cli, videos, d, res_dir), env=env, capture_output=True, text=True,
+                                   timeout=timeout)  # fmt: skip
+            except subprocess.TimeoutExpired:
+                out[d] = missing(f"vbench timed out after {timeout:.0f} s")
+                continue
+            # vbench 0.1.5's CLI exits 0 even when its child fails: the results file is the only evidence
+            found = sorted(res_dir.glob("*_eval_results.json"))
+            try:
+                score = json.loads(found[-1].read_text())[d][0]
+                out[d] = {"value": float(score), "source": "vbench", "device": device}
+            except (IndexError, KeyError, TypeError, ValueError):
+                tail = (r.stderr or r.stdout or "").strip().splitlines()[-1:] or ["no output"]
+                out[d] = missing(f"vbench gave no {d} result (exit {r.returncode}): {tail[0][:300]}")
+    return out

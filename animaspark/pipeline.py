@@ -157,7 +157,7 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
                               "timings_s": timer.timings, "cache": cache.status, "config": cfg}  # fmt: skip
     stop = STAGES.index(rc.stage)
     with timer("load"):
-        rig = load_rig(rc.model.path)
+        rig = load_rig(rc.model.path, max_joints=rc.render.max_joints)
     ref_video = rc.video if rc.video.backend == "reference" else None
     key_render = digest("render", path_digest(rc.model.path), rc.model, rc.camera, rc.render,
                         rc.prompt if rc.camera.view in ("", "auto") else "", ref_video)  # fmt: skip
@@ -195,6 +195,9 @@ def run(cfg: dict[str, Any], run_dir: str | Path) -> dict[str, Any]:
         if st.cond is not None:
             st.cond.renderer.close()
     write_json(run_dir / "report.json", report)
+    from .summary import run_summary
+
+    print(run_summary(report, run_dir), flush=True)  # the run's last words on the terminal
     return report
 
 
@@ -388,6 +391,8 @@ def _after_render(st: _State, key_render: str) -> None:
     kin, res = ex.kin, ex.lift
     if "kinematics" in ex.report:
         motion_report["kinematics"] = ex.report["kinematics"]
+    if "lift" in ex.report:  # mode, bones lifted from foreshortening, bones held planar and why
+        motion_report["lift"] = ex.report["lift"]
     cam_d = meta["camera"]
     if res is None:
         _save_motion(run_dir, meta, tracks, kin, None, cam_d)
@@ -413,7 +418,10 @@ def _after_render(st: _State, key_render: str) -> None:
                 side = np.concatenate([frames, seq.frames], axis=2)
                 write_video(run_dir / "preview.mp4", side, video.fps, crf=getattr(rc.video, "crf", 18))
                 write_png(run_dir / "contact_sheet.png", contact_sheet(frames, seq.frames, rc.export.sheet_frames))
+        with timer("viewer"):  # viewer.html: the GLB in three.js beside video.mp4 (animaspark/viewer.py)
+            from .viewer import write_viewer
 
+            motion_report["export"]["viewer"] = write_viewer(run_dir, video.fps, len(frames), cam_d).name
     report.update(motion_report)
     write_json(cache.path("motion_report.json"), motion_report)
     cache.store("motion", key_rest, outputs)
@@ -551,7 +559,7 @@ def extract_motion(frames: np.ndarray, meta: dict, rig, base_local: np.ndarray, 
     (a run's cache, or a perfect tracker in evaluation) are used instead of detecting / tracking."""
     from .detect import detect_joints
     from .kinematics import solve_kinematics
-    from .lift import lift
+    from .lift import lift, measured_positions
     from .track import run_tracker
 
     timer = timer or _Timer()
@@ -595,7 +603,15 @@ def extract_motion(frames: np.ndarray, meta: dict, rig, base_local: np.ndarray, 
                                 for j in range(len(names)) if kin.filled[:, j].any()}}  # fmt: skip
     if stop >= STAGES.index("lift"):
         with timer("lift"):
-            res = lift(rig, base_local, camera, joints, parents, kin.phi, kin.root_px, rc.lift, kin.bone)
+            pos = None
+            if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
+                pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated, rc.kinematics.sigma)
+            res = lift(rig, base_local, camera, joints, parents, kin.phi, kin.root_px, rc.lift, kin.bone,
+                       positions_px=pos, valid=tracks.visibility, names=names)  # fmt: skip
+        report["lift"] = res.info
+        if res.info.get("drift_fallback"):
+            log.info("lift: %d bones held planar (length drift of the order of their foreshortening): %s",
+                     len(res.info["drift_fallback"]), ", ".join(res.info["drift_fallback"][:10]))  # fmt: skip
     return Extraction(det, tracks, kin, res, parents, report)
 
 
@@ -611,6 +627,9 @@ def _save_motion(run_dir: Path, meta: dict, tracks, kin, res, camera: dict) -> N
     if kin is not None:
         arrays.update(phi=kin.phi.astype(np.float32), delta=kin.delta.astype(np.float32),
                       root_px=kin.root_px.astype(np.float32), filled=kin.filled)  # fmt: skip
+        if kin.positions_px is not None:  # the solved 2D skeleton and its distance to each disk
+            arrays.update(positions_px=kin.positions_px.astype(np.float32),
+                          residual_px=kin.residual_px.astype(np.float32))  # fmt: skip
     if res is not None:
         arrays.update(M=res.M.astype(np.float32), joint_nodes=res.nodes)
     with atomic_path(run_dir / "motion.npz") as tmp:

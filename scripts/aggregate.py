@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -38,6 +39,9 @@ def metrics(rep: dict) -> dict:
     for k in ("frame0_found", "visible_share_mean", "extra_disks", "frame0_error_px_median"):
         if k in tr:
             m[k] = tr[k]
+    if "joints_lost" in tr:  # lists in report.json: their counts compare across runs
+        m["joints_lost"] = len(tr["joints_lost"])
+        m["frame0_missing"] = len(tr.get("frame0_missing", []))
     ch = rep.get("chosen_candidate")
     if ch:
         m["quality_score"] = round(ch["score"], 4)
@@ -56,13 +60,29 @@ def metrics(rep: dict) -> dict:
     return m
 
 
+def unescape(value: str) -> str:
+    """A sweep job's override value as the user typed it: Hydra escapes spaces, commas, brackets, quotes ...
+    with a backslash in each job's overrides (`prompt=a\\ dog\\ walking`)."""
+    return re.sub(r"\\(.)", r"\1", value)
+
+
+def overrides(rep: dict) -> dict[str, str]:
+    """key -> value of report.json's command-line overrides (hydra.* left out), values unescaped."""
+    out = {}
+    for o in rep.get("overrides", []):
+        if "=" in o and not o.startswith("hydra."):
+            k, v = o.split("=", 1)
+            out[k.lstrip("+~")] = unescape(v)
+    return out
+
+
 def collect(root: Path) -> tuple[list[str], list[dict]]:
     rows, swept = [], {}
     for rp in sorted(root.rglob("report.json")):
         if ".cache" in rp.parts:
             continue
         rep = json.loads(rp.read_text())
-        ov = dict(o.split("=", 1) for o in rep.get("overrides", []) if "=" in o and not o.startswith("hydra."))
+        ov = overrides(rep)
         rows.append({"run": str(rp.parent.relative_to(root)), **ov, **metrics(rep)})
         for k, v in ov.items():
             swept.setdefault(k, set()).add(v)

@@ -5,11 +5,14 @@ round-trip figures against the clip (animaspark.evaluate.score_round_trip, as sc
 
     python scripts/evaluate.py outputs/2026-12-14/10-00-00            # one run dir
     python scripts/evaluate.py multirun/2026-12-14_10-00-00           # every run under a multirun dir
-    python scripts/evaluate.py RUN --vbench-cache /data/vbench --device cuda --no-render
+    python scripts/evaluate.py RUN --vbench-cache /data/vbench        # VBench's checkpoints there
+    python scripts/evaluate.py RUN --no-render                        # weight-free figures only
 
 Writes <run>/eval.json and <run>/eval_render.mp4 per run, and eval.md / eval.csv (a table) next to them
 (in the single directory given, or --out). Missing checkpoints: that figure is null with a reason.
-Checkpoints: VBench's cache layout under VBENCH_CACHE_DIR (default ~/.cache/vbench), see animaspark.metrics.
+VBench: its own venv (ANIMASPARK_VBENCH=1 bash scripts/setup.sh makes .venv-vbench; or VBENCH_CLI=/path/to/vbench),
+run through its CLI one dimension at a time with local checkpoints only, in VBench's own download layout under
+--vbench-cache / VBENCH_CACHE_DIR (default ~/.cache/vbench); animaspark.metrics.VBENCH_CHECKPOINTS lists the files.
 """
 
 from __future__ import annotations
@@ -25,7 +28,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from animaspark.camera import Camera, parse_axis  # noqa: E402
-from animaspark.metrics import VBENCH_CHECKPOINTS, missing, motion_metrics, vbench_cache_dir, vbench_metrics  # noqa: E402
+from animaspark.metrics import (  # noqa: E402
+    VBENCH_CHECKPOINTS,
+    eval_row,
+    missing,
+    motion_metrics,
+    vbench_cache_dir,
+    vbench_metrics,
+)
 from animaspark.render import MultiLayerRenderer, RenderStyle, Skeleton2D, drawn_joints  # noqa: E402
 from animaspark.rig import Rig, load_rig  # noqa: E402
 
@@ -126,22 +136,7 @@ def evaluate_run(run: Path, cache: Path | None = None, device: str = "cpu", rend
     return out
 
 
-def row_of(ev: dict) -> dict:
-    """The flat table row of one eval.json."""
-    if "error" in ev:
-        return {"run": ev["run"], "error": ev["error"]}
-    m = ev["motion"]
-    r = {"run": ev["run"], "frames": ev["frames"], "joint_jitter": round(m["joint_jitter"], 5),
-         "bone_drift_mean": round(m["bone_length_drift"]["mean"], 6), "bone_drift_max": round(m["bone_length_drift"]["max"], 6),
-         "foot_skating": None if m["foot_skating"]["value"] is None else round(m["foot_skating"]["value"], 5)}  # fmt: skip
-    for k, v in ev.get("vbench", {}).items():
-        r[k] = None if v["value"] is None else round(v["value"], 5)
-    rt = ev.get("roundtrip")
-    if rt and rt.get("value", 0) is not None:
-        for k in ("recovery3d", "recovery2d", "err3d", "err2d"):
-            if k in rt:
-                r[f"rt_{k}"] = round(rt[k], 4)
-    return r
+row_of = eval_row  # the flat table row of one eval.json (animaspark.metrics.eval_row)
 
 
 def table(rows: list[dict]) -> tuple[list[str], str]:
@@ -165,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", type=Path, nargs="+", help="run dirs or directories of runs (a multirun dir)")
     ap.add_argument("--vbench-cache", type=Path, default=None, help="default: $VBENCH_CACHE_DIR or ~/.cache/vbench")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default="cuda", help="recorded with the VBench figures (vbench 0.1.5 runs on CUDA)")
     ap.add_argument("--no-render", action="store_true", help="weight-free figures only (no video, no VBench)")
     ap.add_argument("--skeleton-layer", action="store_true", help="draw the coloured skeleton over the mesh")
     ap.add_argument("--out", type=Path, default=None, help="basename of eval.md / eval.csv (default: <dir>/eval)")

@@ -1,6 +1,12 @@
-"""One self-contained HTML page per sweep: the table (scripts/aggregate.py's figures plus each run's eval.json from
-scripts/evaluate.py), a plot per metric (inline SVG) and the runs' preview videos side by side (relative <video>
-tags, so keep the page next to its runs). Viewable offline: no scripts, fonts or styles from elsewhere.
+"""One self-contained HTML page per sweep (offline: nothing fetched from elsewhere; keep it next to its runs):
+
+- the ablation table: runs grouped by the swept overrides (labels as typed on the command line), seeds and assets
+  (model, model.path, video.clip) pooled as mean ± std, the metrics that matter with their units, the best value
+  per column marked (animaspark/ablation.py; scripts/roundtrip.py can write the same page for its ladder);
+- one plot per key metric against each swept parameter;
+- the paper's Table 1 (VBench) as the reference row beside ours;
+- the 3D viewer: each run's viewer.html (three.js, animaspark/viewer.py) in a frame, a run picker above it;
+- every run's figures, and its preview video.
 
     python scripts/report.py multirun/2026-12-14/10-00-00         # writes <sweep>/report.html per sweep found
     python scripts/report.py multirun/... --evaluate               # run scripts/evaluate.py on the runs first
@@ -35,8 +41,8 @@ from __future__ import annotations
 import argparse
 import html
 import json
-import math
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -44,95 +50,131 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from aggregate import collect  # noqa: E402
 
+from animaspark.ablation import RUN_METRICS, ablation_html, fmt, present  # noqa: E402
+from animaspark.metrics import APPEARANCE_DIMENSION, PAPER_TABLE1, VBENCH_CHECKPOINTS, eval_row  # noqa: E402
+
+OVER_KEYS = ("seed", "model", "model.path", "video.clip")  # pooled (mean ± std), not compared
 VIDEO_NAMES = ("preview.mp4", "eval_render.mp4")
+VBENCH_LABELS = {"subject_consistency": "subject consistency", "motion_smoothness": "motion smoothness",
+                 "aesthetic_quality": "appearance quality = VBench aesthetic quality",
+                 "imaging_quality": "VBench imaging quality"}  # fmt: skip
 
 
-def eval_row(run_dir: Path) -> dict:
-    """The eval.json figures of one run, flat (prefixed eval_), {} when the run was not evaluated."""
+def eval_rows(run_dir: Path) -> dict:
+    """The eval.json figures of one run, flat (prefixed eval_), plus the VBench reasons; {} when not evaluated."""
     p = run_dir / "eval.json"
     if not p.is_file():
         return {}
-    from evaluate import row_of
-
-    r = row_of(json.loads(p.read_text()))
+    ev = json.loads(p.read_text())
+    r = eval_row(ev)
     r.pop("run", None)
-    return {f"eval_{k}": v for k, v in r.items()}
+    out = {f"eval_{k}": v for k, v in r.items()}
+    for d, v in ev.get("vbench", {}).items():
+        if v.get("value") is None and v.get("reason"):
+            out[f"_reason_{d}"] = v["reason"]
+    return out
 
 
 def sweep_rows(sweep: Path) -> tuple[list[str], list[dict]]:
     keys, rows = collect(sweep)
     for r in rows:
-        r.update(eval_row(sweep / r["run"]))
+        r.update(eval_rows(sweep / r["run"]))
     return keys, rows
 
 
-def _num(v: object) -> float | None:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return None
-    return float(v) if math.isfinite(v) else None
+def _values(rows: list[dict], k: str) -> list[str]:
+    return list(dict.fromkeys(str(r.get(k, "")) for r in rows))
 
 
-def svg_bars(title: str, labels: list[str], values: list[float | None], width: int = 420, bar_h: int = 18) -> str:
-    """A horizontal bar chart as inline SVG (missing values drawn as 'null')."""
-    nums = [v for v in values if v is not None]
-    lo, hi = min([0.0, *nums]), max([0.0, *nums])
-    span = (hi - lo) or 1.0
-    left, right, top = 150, 70, 22
-    plot_w = width - left - right
-    height = top + bar_h * len(labels) + 8
-    x0 = left + (0 - lo) / span * plot_w
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" '
-             f'aria-label="{html.escape(title)}">', f'<text x="4" y="14" font-size="13" font-weight="bold">'
-             f'{html.escape(title)}</text>']  # fmt: skip
-    for i, (lab, v) in enumerate(zip(labels, values, strict=True)):
-        y = top + i * bar_h
-        parts.append(
-            f'<text x="{left - 4}" y="{y + 13}" font-size="11" text-anchor="end">{html.escape(lab[:24])}</text>'
-        )
-        if v is None:
-            parts.append(f'<text x="{x0 + 2:.1f}" y="{y + 13}" font-size="11" fill="#999">null</text>')
-            continue
-        x = left + (v - lo) / span * plot_w
-        a, b = sorted((x0, x))
-        parts.append(f'<rect class="bar" x="{a:.1f}" y="{y + 2}" width="{max(b - a, 0.5):.1f}" height="{bar_h - 4}" '
-                     f'fill="#4a7bb7"/>')  # fmt: skip
-        parts.append(f'<text x="{max(a, b) + 3:.1f}" y="{y + 13}" font-size="11">{v:.4g}</text>')
-    parts.append(f'<line x1="{x0:.1f}" y1="{top}" x2="{x0:.1f}" y2="{height - 6}" stroke="#333"/></svg>')
-    return "".join(parts)
+def vbench_section(rows: list[dict], params: list[str]) -> str:
+    """The paper's Table 1 (reference rows) beside ours: per group mean ± std, or why a figure is missing."""
+    from animaspark.ablation import Metric, group_rows
 
-
-def render_html(sweep: Path, keys: list[str], rows: list[dict]) -> str:
-    cols = ["run", *keys, *[c for c in dict.fromkeys(k for r in rows for k in r) if c not in keys and c != "run"]]
     e = html.escape
+    dims = list(VBENCH_CHECKPOINTS)
+    head = "<th>row</th>" + "".join(f"<th>{e(VBENCH_LABELS[d])} (0–1) ↑</th>" for d in dims)
+    body = []
+    for name, ref in PAPER_TABLE1.items():
+        tds = "".join(f"<td>{e(fmt(ref[d], '0–1')) if d in ref else 'not in the paper'}</td>" for d in dims)
+        body.append(f'<tr class="reference"><td>{e(name)}</td>{tds}</tr>')
+    ok = [r for r in rows if "error" not in r]
+    for g in group_rows(ok, params) if ok else []:
+        label = ", ".join(f"{p}={g.values[p]}" for p in params) or "ours (all runs)"
+        tds = ""
+        for d in dims:
+            mean, std, n = g.stats(Metric(f"eval_{d}", d, "0–1"))
+            if mean is None:
+                why = next((r[f"_reason_{d}"] for r in g.rows if f"_reason_{d}" in r), "not evaluated")
+                tds += f'<td class="missing" title="{e(why)}">n/a: {e(why[:60])}</td>'
+            else:
+                s = f"{fmt(mean)} ± {fmt(std, '0–1')}" if std is not None else fmt(mean, "0–1")
+                tds += f"<td>{e(s)} (n={n} runs)</td>"
+        body.append(f"<tr><td>ours: {e(label)}</td>{tds}</tr>")
+    return (f'<h2>VBench (the paper\'s Table 1)</h2><table class="vbench" id="vbench"><thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(body)}</tbody></table><p class=\"note\">Ours: VBench on each run's re-rendered model "
+            f"(scripts/evaluate.py's eval_render.mp4). The paper's \"appearance quality\" is compared with VBench's "
+            f"{e(APPEARANCE_DIMENSION)} (the LAION aesthetic predictor: the appearance a viewer judges); VBench's "
+            "imaging quality (MUSIQ: noise, blur, exposure) is shown beside it and is not in the paper.</p>")  # fmt: skip
 
-    def cell(v: object) -> str:
-        return "null" if v is None else e(str(v))
 
-    head = "".join(f"<th>{e(c)}</th>" for c in cols)
-    body = "".join("<tr>" + "".join(f"<td>{cell(r.get(c, ''))}</td>" for c in cols) + "</tr>" for r in rows)
-    labels = [" ".join(f"{k}={r.get(k, '')}" for k in keys) or r["run"] for r in rows]
-    plots = []
-    for c in cols:
-        if c == "run" or c in keys:
-            continue
-        vals = [_num(r.get(c)) for r in rows]
-        if any(v is not None for v in vals):
-            plots.append(f'<div class="plot">{svg_bars(c, labels, vals)}</div>')
+def viewer_section(sweep: Path, rows: list[dict], labels: list[str]) -> str:
+    e = html.escape
+    runs = [(r["run"], lab) for r, lab in zip(rows, labels) if (sweep / r["run"] / "viewer.html").is_file()]
+    if not runs:
+        return "<h2>3D viewer</h2><p>no run has a viewer.html (runs made before it existed: rerun them)</p>"
+    opts = "".join(f'<option value="{e(run)}/viewer.html">{e(lab)}</option>' for run, lab in runs)
+    return ('<h2>3D viewer</h2><p><label>run <select id="viewer-run" '
+            "onchange=\"document.getElementById('viewer').src=this.value\">"
+            f'{opts}</select></label> (drag to orbit; each run\'s own page: &lt;run&gt;/viewer.html)</p>'
+            f'<iframe id="viewer" src="{e(runs[0][0])}/viewer.html" width="1200" height="560" '
+            'style="border:1px solid #ccc"></iframe>')  # fmt: skip
+
+
+def runs_section(sweep: Path, rows: list[dict], keys: list[str], labels: list[str]) -> str:
+    e = html.escape
+    ms = present(rows, RUN_METRICS)
+    head = "<th>run</th>" + "".join(f"<th>{e(k)}</th>" for k in keys)
+    head += "".join(f"<th>{e(m.label)} ({e(m.unit)})</th>" for m in ms)
+    body = []
+    for r in rows:
+        tds = f'<td><a href="{e(r["run"])}/">{e(r["run"])}</a></td>' + "".join(
+            f"<td>{e(str(r.get(k, '')))}</td>" for k in keys
+        )
+        if "error" in r:
+            tds += f'<td colspan="{len(ms)}" class="missing">failed: {e(str(r["error"]))}</td>'
+        else:
+            for m in ms:
+                v = r.get(m.key)
+                tds += f"<td>{e(fmt(v * m.scale, m.unit)) if isinstance(v, (int, float)) else 'n/a'}</td>"
+        body.append(f"<tr>{tds}</tr>")
     vids = []
-    for r, lab in zip(rows, labels, strict=True):
+    for r, lab in zip(rows, labels):
         srcs = [f"{r['run']}/{n}" for n in VIDEO_NAMES if (sweep / r["run"] / n).is_file()]
-        tags = "".join(f'<video src="{e(s)}" controls muted loop preload="metadata" width="320"></video>'
-                       f"<div class=\"cap\">{e(Path(s).name)}</div>" for s in srcs)  # fmt: skip
+        tags = "".join(f'<video src="{e(s)}" controls muted loop preload="none" width="320"></video>'
+                       f'<div class="cap">{e(Path(s).name)}</div>' for s in srcs)  # fmt: skip
         vids.append(f'<figure class="run"><figcaption>{e(lab)}</figcaption>{tags or "<div>no video</div>"}</figure>')
-    style = ("body{font-family:sans-serif;margin:1em}table{border-collapse:collapse;font-size:12px}"
-             "td,th{border:1px solid #ccc;padding:2px 5px}.plots,.videos{display:flex;flex-wrap:wrap;gap:10px}"
-             "figure{margin:0}.cap{font-size:11px;color:#666}")  # fmt: skip
-    return (f"<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>sweep {e(sweep.name)}</title>"
-            f"<style>{style}</style></head><body><h1>Sweep {e(str(sweep))}</h1>"
-            f"<p>{len(rows)} runs; swept: {e(', '.join(keys) or 'nothing')}</p>"
-            f"<h2>Table</h2><table id=\"table\"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-            f"<h2>Metrics</h2><div class=\"plots\" id=\"plots\">{''.join(plots)}</div>"
-            f"<h2>Videos</h2><div class=\"videos\" id=\"videos\">{''.join(vids)}</div></body></html>\n")  # fmt: skip
+    return (f'<h2>Every run</h2><table id="runs"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+            f'<h2>Videos</h2><div class="videos" id="videos">{"".join(vids)}</div>')  # fmt: skip
+
+
+def render_html(sweep: Path, keys: list[str], rows: list[dict], over_keys: tuple[str, ...] = OVER_KEYS) -> str:
+    """The sweep's page. keys: the swept overrides; those in over_keys are pooled, the rest form the groups."""
+    e = html.escape
+    swept = [k for k in keys if len(_values(rows, k)) > 1]
+    params = [k for k in swept if k not in over_keys]
+    over = [k for k in swept if k in over_keys]
+    ok = [r for r in rows if "error" not in r]
+    failed = [r for r in rows if "error" in r]
+    labels = [", ".join(f"{k}={r.get(k, '')}" for k in swept) or r["run"] for r in rows]
+    desc = "".join(f"<li><b>{e(k)}</b> = {e(', '.join(_values(rows, k)))}{' (pooled)' if k in over else ''}</li>"
+                   for k in swept) or "<li>nothing swept</li>"  # fmt: skip
+    intro = (f"<p>{e(str(sweep))}: {len(rows)} runs ({len(failed)} failed)</p><ul>{desc}</ul>"
+             + (f"<p class=\"note\">failed runs: {e('; '.join(str(r['run']) + ': ' + str(r['error']) for r in failed))}</p>"
+                if failed else ""))  # fmt: skip
+    sections = vbench_section(ok, params) + viewer_section(sweep, ok, [lab for r, lab in zip(rows, labels)
+                                                                          if "error" not in r])  # fmt: skip
+    sections += runs_section(sweep, rows, swept, labels)
+    return ablation_html(ok, params, RUN_METRICS, f"Sweep {sweep.name}", over, intro, sections)
 
 
 def find_sweeps(root: Path) -> list[Path]:
@@ -140,14 +182,17 @@ def find_sweeps(root: Path) -> list[Path]:
     return found or [root]
 
 
-def write_reports(root: Path) -> list[Path]:
+def write_reports(root: Path, over_keys: tuple[str, ...] = OVER_KEYS) -> list[Path]:
+    from animaspark.io import atomic_path
+
     out = []
     for sweep in find_sweeps(root):
         keys, rows = sweep_rows(sweep)
         if not rows:
             continue
         page = sweep / "report.html"
-        page.write_text(render_html(sweep, keys, rows))
+        with atomic_path(page) as tmp:
+            tmp.write_text(render_html(sweep, keys, rows, over_keys), encoding="utf-8")
         out.append(page)
     return out
 
@@ -156,6 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("root", type=Path, help="a multirun dir (or any tree of run dirs)")
     ap.add_argument("--evaluate", action="store_true", help="run scripts/evaluate.py on the runs first")
+    ap.add_argument("--pool", default=",".join(OVER_KEYS),
+                    help="swept keys pooled as mean ± std rather than compared (default: %(default)s)")  # fmt: skip
     args = ap.parse_args(argv)
     if not args.root.is_dir():
         print(f"error: {args.root}: expected a directory of runs", file=sys.stderr)
@@ -164,12 +211,14 @@ def main(argv: list[str] | None = None) -> int:
         import evaluate
 
         evaluate.main([str(args.root)])
-    pages = write_reports(args.root)
+    t0 = time.perf_counter()
+    pages = write_reports(args.root, tuple(k for k in args.pool.split(",") if k))
     if not pages:
         print(f"error: {args.root}: no report.json found", file=sys.stderr)
         return 2
     for p in pages:
         print(f"wrote {p}")
+    print(f"({time.perf_counter() - t0:.2f} s)")
     return 0
 
 

@@ -97,14 +97,114 @@ def test_vbench_without_checkpoints_is_null_with_reason(tmp_path):
         assert v["value"] is None and "checkpoint not found" in v["reason"]
 
 
-@pytest.mark.skipif(importlib.util.find_spec("vbench") is not None, reason="vbench is installed here")
-def test_vbench_checkpoint_without_package_is_null_with_reason(tmp_path):
-    f = tmp_path / metrics.VBENCH_CHECKPOINTS["motion_smoothness"][0]
-    f.parent.mkdir(parents=True)
-    f.write_bytes(b"not a real checkpoint")
+def test_vbench_checkpoint_without_cli_is_null_with_reason(tmp_path, monkeypatch):
+    monkeypatch.setenv("VBENCH_CLI", str(tmp_path / "no" / "vbench"))
+    for f in metrics.VBENCH_CHECKPOINTS["motion_smoothness"]:
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_bytes(b"placeholder")
     out = metrics.vbench_metrics(tmp_path / "v.mp4", cache=tmp_path, dimensions=["motion_smoothness"])
     assert out["motion_smoothness"]["value"] is None
-    assert "not installed" in out["motion_smoothness"]["reason"]
+    assert "vbench CLI not found" in out["motion_smoothness"]["reason"]
+
+
+# VBench's own download layout (read from Vchitect/VBench vbench/utils.py init_submodules(local=True) and DINO's
+# hubconf), written here independently of metrics.VBENCH_CHECKPOINTS so that a wrong name there fails.
+REAL_LAYOUT = {
+    "subject_consistency": [
+        "dino_model/dino_vitbase16_pretrain.pth",
+        "dino_model/facebookresearch_dino_main/hubconf.py",
+    ],
+    "motion_smoothness": ["amt_model/amt-s.pth"],
+    "aesthetic_quality": ["aesthetic_model/emb_reader/sa_0_4_vit_l_14_linear.pth", "clip_model/ViT-L-14.pt"],
+    "imaging_quality": ["pyiqa_model/musiq_spaq_ckpt-358bb6af.pth"],
+}
+STUB_SCORES = {
+    "subject_consistency": 0.93,
+    "motion_smoothness": 0.99,
+    "aesthetic_quality": 0.51,
+    "imaging_quality": 0.64,
+}
+
+# A stand-in for VBench's CLI: checks the arguments and the files VBench would open, then writes VBench's results
+# file (or, for STUB_FAIL, fails the way vbench 0.1.5 does: a traceback and exit 0 without results).
+STUB = r"""#!__PY__
+import json, os, sys
+from pathlib import Path
+argv = sys.argv[1:]
+cache, hub = Path(os.environ["VBENCH_CACHE_DIR"]), Path(os.environ["TORCH_HOME"]) / "hub" / "checkpoints"
+layout = json.loads(os.environ["STUB_LAYOUT"])
+ok = (len(argv) == 11 and argv[0] == "evaluate" and argv[1::2][:5] == ["--videos_path", "--dimension", "--mode",
+      "--load_ckpt_from_local", "--output_path"] and argv[6] == "custom_input" and argv[8] == "True")
+dim, videos, out = (argv[4], Path(argv[2]), Path(argv[10])) if ok else ("?", Path("."), Path("."))
+need = [cache / f for f in layout.get(dim, [])] + ([hub / "dino_vitbase16_pretrain.pth"] if dim == "subject_consistency" else [])
+rec = {"argv": argv, "ok": ok, "path0": os.environ["PATH"].split(os.pathsep)[0], "missing": [str(p) for p in need if not p.is_file()],
+       "videos": sorted(os.listdir(videos)) if ok else [], "pythonpath": os.environ.get("PYTHONPATH")}
+with open(os.environ["STUB_LOG"], "a") as f:
+    f.write(json.dumps(rec) + "\n")
+if dim == os.environ.get("STUB_FAIL"):
+    print("Traceback (most recent call last):\nRuntimeError: CUDA out of memory", file=sys.stderr)
+    sys.exit(0)
+if not ok or rec["missing"]:
+    sys.exit(1)
+score = json.loads(os.environ["STUB_SCORES"])[dim]
+v = str(videos / "animaspark.mp4")
+(out / "results_2026-12-15-10:00:00_eval_results.json").write_text(json.dumps({dim: [score, [{"video_path": v, "video_results": score}]]}))
+"""
+
+
+def _vbench_layout(cache: Path) -> None:
+    for files in REAL_LAYOUT.values():
+        for f in files:
+            (cache / f).parent.mkdir(parents=True, exist_ok=True)
+            (cache / f).write_bytes(b"placeholder")
+
+
+def test_vbench_every_dimension_found_in_vbench_layout(tmp_path, monkeypatch):
+    cache = tmp_path / "vbench_cache"
+    _vbench_layout(cache)
+    bindir = tmp_path / "venv-vbench" / "bin"
+    bindir.mkdir(parents=True)
+    cli = bindir / "vbench"
+    cli.write_text(STUB.replace("__PY__", sys.executable))
+    cli.chmod(0o755)
+    log = tmp_path / "calls.jsonl"
+    video = tmp_path / "eval_render.mp4"
+    video.write_bytes(b"not decoded by the stub")
+    monkeypatch.setenv("VBENCH_CLI", str(cli))
+    monkeypatch.setenv("VBENCH_CACHE_DIR", str(cache))  # the default cache comes from the environment
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "user_torch"))  # the user's hub has no DINO weights
+    monkeypatch.setenv("PYTHONPATH", "/somewhere/of/this/project")
+    monkeypatch.setenv("STUB_LOG", str(log))
+    monkeypatch.setenv("STUB_LAYOUT", json.dumps(REAL_LAYOUT))
+    monkeypatch.setenv("STUB_SCORES", json.dumps(STUB_SCORES))
+    monkeypatch.setenv("STUB_FAIL", "motion_smoothness")
+    out = metrics.vbench_metrics(video)
+    calls = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [c["argv"][4] for c in calls] == list(REAL_LAYOUT)  # one call per dimension, in order
+    for c in calls:
+        assert c["ok"] and c["missing"] == [], c  # exact arguments; every file VBench opens is there
+        assert c["argv"][4] == c["argv"][c["argv"].index("--dimension") + 1]
+        assert c["videos"] == ["animaspark.mp4"]  # only the one video in the folder VBench scans
+        assert c["path0"] == str(bindir) and c["pythonpath"] is None  # VBench's venv, not ours
+    assert out["motion_smoothness"]["value"] is None  # the failing dimension ...
+    assert "no motion_smoothness result" in out["motion_smoothness"]["reason"]
+    assert "CUDA out of memory" in out["motion_smoothness"]["reason"]
+    for d in ("subject_consistency", "aesthetic_quality", "imaging_quality"):  # ... leaves the others standing
+        assert out[d]["value"] == pytest.approx(STUB_SCORES[d]) and out[d]["source"] == "vbench"
+    # one missing file: that dimension says which, the CLI is not called for it
+    (cache / REAL_LAYOUT["imaging_quality"][0]).unlink()
+    log.unlink()
+    out = metrics.vbench_metrics(video, dimensions=["imaging_quality", "aesthetic_quality"])
+    assert "musiq_spaq_ckpt-358bb6af.pth" in out["imaging_quality"]["reason"]
+    assert out["aesthetic_quality"]["value"] == pytest.approx(STUB_SCORES["aesthetic_quality"])
+    assert len(log.read_text().splitlines()) == 1
+
+
+def test_paper_table_pairs_appearance_with_a_vbench_dimension():
+    assert metrics.APPEARANCE_DIMENSION in metrics.VBENCH_CHECKPOINTS
+    for row in metrics.PAPER_TABLE1.values():
+        assert set(row) <= set(metrics.VBENCH_CHECKPOINTS) and all(0 < v <= 1 for v in row.values())
+    assert metrics.PAPER_TABLE1["AnimaSpark (paper)"]["subject_consistency"] == 0.9472
 
 
 # ------------------------------------------------------------------ the real CLI: a small reference sweep
@@ -184,9 +284,14 @@ def test_report_html_renders_in_browser(sweep, tmp_path):
     r = _chromium(["--dump-dom", page.as_uri()], tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     dom = r.stdout
-    assert '<table id="table">' in dom and "kinematics.sigma" in dom
-    assert dom.count("<tr>") == 3  # header + 2 runs
-    assert dom.count("<svg") >= 5 and "eval_joint_jitter" in dom and 'class="bar"' in dom
+    assert 'id="table"' in dom and "kinematics.sigma" in dom
+    table = dom[dom.index('<table class="ablation">') : dom.index("</table>")]
+    assert table.count("<tr>") == 3  # header + one group per sigma
+    assert "recovery 3D (0–1) ↑" in table and "joint jitter (skel./s²) ↓" in table and "★" in table
+    assert dom.count('class="plot"') >= 3 and 'class="pt"' in dom  # plots against kinematics.sigma
+    assert "AnimaSpark (paper)" in dom and "0.9472 (0–1)" in dom and "Puppeteer (paper)" in dom  # Table 1
+    assert "checkpoint not found" in dom  # our VBench row says why it is empty
+    assert '<iframe id="viewer" src="0/viewer.html"' in dom and (sweep / "0" / "viewer.html").is_file()
     assert dom.count("<video") == 4  # preview + re-render per run
     shot = tmp_path / "shot.png"
     r = _chromium([f"--screenshot={shot}", "--window-size=1200,900", page.as_uri()], tmp_path)

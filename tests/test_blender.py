@@ -1,0 +1,149 @@
+"""Blender as a client: a run's animation.glb and animation.bvh imported into Blender 4.5 (the PyPI `bpy` wheel in its
+own venv, .venv-blender, made by scripts/setup.sh) the way a user imports them, every bone's head held against the
+project's own forward kinematics (animaspark.rig on the same file) over every frame.
+
+GLB: within 1e-5 of the skeleton size (Blender keeps float32). BVH: within the file's own precision (offsets and
+positions written with `dec` decimals, angles with 6 decimals of a degree), accumulated down the deepest chain.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from animaspark.render import drawn_joints
+from animaspark.rig import load_rig
+from tests.conftest import REPO, run_cli
+
+BLENDER_PY = Path(os.environ.get("ANIMASPARK_BLENDER_PYTHON") or REPO / ".venv-blender" / "bin" / "python")
+PROBE = REPO / "tests" / "blender_probe.py"
+# every shipped model (configs/model/*.yaml but custom); the reference clip run for rigged_simple
+MODELS = ["rigged_simple", "dog", "fox", "human", "bird", "fish", "snake", "spider", "cactus"]
+
+
+def _need_blender() -> None:
+    if BLENDER_PY.is_file():
+        return
+    if os.environ.get("ANIMASPARK_SKIP_BLENDER") == "1":
+        pytest.skip("no .venv-blender (ANIMASPARK_SKIP_BLENDER=1); scripts/setup.sh makes it")
+    pytest.fail(f"{BLENDER_PY} not found: run scripts/setup.sh (bpy==4.5.3), or set ANIMASPARK_SKIP_BLENDER=1")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    """One small run per shipped model (synthetic motion, 9 frames; rigged_simple: its reference clip)."""
+    _need_blender()
+    d = tmp_path_factory.mktemp("blender")
+    out = {}
+    r = run_cli(["-m", "model=" + ",".join(m for m in MODELS if m != "rigged_simple"), "prompt=it sways",
+                 "video.num_frames=9", "progress=false", "export.preview=false", "quality_gate=false", "render.width=416",
+                 "render.height=240", f"hydra.sweep.dir={d / 'syn'}", "hydra.sweep.subdir=${model.name}"])  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    for m in MODELS[1:]:
+        rep = json.loads((d / "syn" / m / "report.json").read_text())
+        assert "error" not in rep, f"{m}: {rep['error']}"
+        out[m] = d / "syn" / m
+    r = run_cli(["model=rigged_simple", "video=reference", "video.clip=Anim_0_Armature", "video.num_frames=9",
+                 "progress=false", "export.preview=false", f"hydra.run.dir={d / 'rigged_simple'}"])  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    out["rigged_simple"] = d / "rigged_simple"
+    return out
+
+
+@pytest.fixture(scope="module")
+def probed(runs, tmp_path_factory) -> dict[tuple[str, str], dict]:
+    """Blender's bone heads for every run's GLB (frames 24 t: the scene runs at 24 fps) and BVH (frame 1 + k)."""
+    d = tmp_path_factory.mktemp("probe")
+    jobs, keys = [], []
+    for name, run in runs.items():
+        times = _key_times(run / "animation.glb")
+        jobs.append({"path": str(run / "animation.glb"), "frames": [24.0 * t for t in times],
+                     "out": str(d / f"{name}_glb.json")})  # fmt: skip
+        jobs.append({"path": str(run / "animation.bvh"), "frames": [1.0 + k for k in range(len(times))],
+                     "out": str(d / f"{name}_bvh.json")})  # fmt: skip
+        keys += [(name, "glb"), (name, "bvh")]
+    (d / "jobs.json").write_text(json.dumps(jobs))
+    r = subprocess.run([str(BLENDER_PY), str(PROBE), str(d / "jobs.json")], capture_output=True, text=True,
+                       timeout=900)  # fmt: skip
+    assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
+    return {k: json.loads(Path(j["out"]).read_text()) for k, j in zip(keys, jobs)}
+
+
+def _key_times(glb: Path) -> np.ndarray:
+    rig = load_rig(glb)
+    return np.unique(np.concatenate([ch.times for ch in rig.clips[0].channels]).astype(np.float64))
+
+
+def _fk(glb: Path) -> tuple[object, np.ndarray]:
+    """The project's own FK of the exported animation: (rig, world joint positions T J 3)."""
+    rig = load_rig(glb)
+    worlds = rig.world(rig.clip_local(rig.clips[0], _key_times(glb)))
+    return rig, rig.joint_positions(worlds)
+
+
+# Blender 4.5's glTF importer has no EXT_meshopt_compression, which the exported GLB keeps from its input (the
+# cactus); strict: the day Blender imports it, this test says so.
+MESHOPT = pytest.mark.xfail(reason="Blender 4.5 cannot import EXT_meshopt_compression", strict=True)
+GLB_MODELS = [pytest.param(m, marks=MESHOPT) if m == "cactus" else m for m in MODELS]
+
+
+@pytest.mark.parametrize("model", GLB_MODELS)
+def test_blender_glb_bones_follow_the_project_fk(model, runs, probed):
+    rig, pos = _fk(runs[model] / "animation.glb")
+    got = probed[(model, "glb")]
+    if "error" in got and "EXT_meshopt_compression" in got["error"]:
+        pytest.xfail(got["error"])
+    assert "error" not in got, got["error"]
+    b = got["bones"]
+    size = float(np.linalg.norm(np.ptp(pos[0], axis=0)))
+    matched = [j for j, n in enumerate(rig.joint_names) if n in b]
+    assert len(matched) == rig.num_joints, f"bones not in Blender: {set(rig.joint_names) - set(b)}"
+    worst = 0.0
+    for j in matched:
+        heads = np.asarray(b[rig.joint_names[j]])
+        assert heads.shape == pos[:, j].shape
+        worst = max(worst, float(np.abs(heads - pos[:, j]).max()))
+    assert worst <= 1e-5 * size, f"{model}: worst head error {worst / size:.2e} of the skeleton size"
+    assert np.ptp(pos, axis=0).max() > 1e-3 * size  # the animation moves: the check is not on a still pose
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_blender_bvh_bones_follow_the_project_fk(model, runs, probed):
+    from animaspark.export import _bvh_names
+
+    run = runs[model]
+    rig, pos = _fk(run / "animation.glb")
+    render = json.loads((run / "render.json").read_text())
+    joints = [j["rig_joint"] for j in render["joints"]]  # the BVH holds the drawn joints
+    parents = [j["parent"] for j in render["joints"]]
+    names = _bvh_names([rig.joint_names[j] for j in joints])
+    got = probed[(model, "bvh")]
+    assert "error" not in got, got["error"]
+    b = got["bones"]
+    assert set(names) <= set(b), f"missing in Blender: {set(names) - set(b)}"
+    text = (run / "animation.bvh").read_text()
+    dec = max(len(t.split(".")[1]) for t in text.split("MOTION")[0].split() if "." in t and t[0] in "-0123456789")
+    depth = [0] * len(joints)
+    for i, p in enumerate(parents):
+        while p >= 0:
+            depth[i], p = depth[i] + 1, parents[p]
+    size = float(np.linalg.norm(np.ptp(pos[0][joints], axis=0)))
+    # per level: an offset rounded to dec decimals (sqrt 3 half-ulps) and an angle rounded to 1e-6 deg
+    tol = (max(depth) + 1) * (math.sqrt(3) * 0.5 * 10.0**-dec + math.radians(1e-6) * size) + 1e-6 * size
+    worst = max(float(np.abs(np.asarray(b[n]) - pos[:, j]).max()) for n, j in zip(names, joints))
+    assert worst <= tol, f"{model}: worst BVH head error {worst:.3e} > {tol:.3e} (dec {dec})"
+
+
+def test_drawn_joints_are_what_the_bvh_holds(runs):
+    """The BVH's joints are render.json's drawn joints (the test above relies on it)."""
+    run = runs["rigged_simple"]
+    rig = load_rig(run / "animation.glb")
+    idx, _ = drawn_joints(rig, "deform")
+    render = json.loads((run / "render.json").read_text())
+    assert [j["rig_joint"] for j in render["joints"]] == [int(i) for i in idx]
