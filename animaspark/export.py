@@ -365,6 +365,41 @@ def _drop_broken_textures(doc: Any, js: dict[str, Any], out_path: Path) -> None:
                                     "whose image is missing or broken")  # fmt: skip
 
 
+def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
+    """Optional references the run never follows (a camera, a mesh or skin of a node outside the scene,
+    a skeleton root, a texture sampler, scene roots) that point nowhere are removed, so the output is
+    valid glTF whatever the input held; the count is warned."""
+    n = {k: len(js.get(k, [])) for k in ("nodes", "meshes", "skins", "cameras", "samplers", "images", "scenes")}
+    dropped = 0
+
+    def check(obj: dict[str, Any], key: str, target: str) -> None:
+        nonlocal dropped
+        if key in obj and not (isinstance(obj[key], int) and 0 <= obj[key] < n[target]):
+            del obj[key]
+            dropped += 1
+
+    for node in js.get("nodes", []):
+        for key, target in (("camera", "cameras"), ("mesh", "meshes"), ("skin", "skins")):
+            check(node, key, target)
+        if "skin" in node and "mesh" not in node:
+            del node["skin"]
+            dropped += 1
+    for sk in js.get("skins", []):
+        check(sk, "skeleton", "nodes")
+    for tex in js.get("textures", []):
+        check(tex, "sampler", "samplers")
+        check(tex, "source", "images")
+    for sc in js.get("scenes", []):
+        roots = [r for r in sc.get("nodes", []) if isinstance(r, int) and 0 <= r < n["nodes"]]
+        dropped += len(sc.get("nodes", [])) - len(roots)
+        if "nodes" in sc:
+            sc["nodes"] = roots
+    check(js, "scene", "scenes")
+    if dropped:
+        warn(out_path, "nodes", f"dropped {dropped} references to nothing (cameras, meshes, skins, samplers, "
+                                "scene roots) from the output")  # fmt: skip
+
+
 def _continuous(q: np.ndarray) -> np.ndarray:
     """(T, 4) unit quaternions with the sign of each key chosen nearest the previous one."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -467,6 +502,7 @@ def export_glb(
     _strip_unknown_extensions(js, out_path)
     repaired = _take_overrides(doc, js)
     _drop_broken_textures(doc, js, out_path)
+    _drop_dangling(js, out_path)
     pruned = _prune(js)
     js.pop("animations", None)
     binary = _Bin()

@@ -664,7 +664,8 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
     weights below -1e-3. Repaired with one warning naming each count (and the repaired values written by
     the export, through doc.overrides): NaN weights (set to 0), bad joint indices in slots of weight 0
     (set to 0), vertices without any weight (bound to the joint nearest them in the bind pose), weight
-    sums off 1 (normalised), rounding noise below 0 (set to 0)."""
+    sums off 1 (normalised), rounding noise below 0 (set to 0), a joint repeated in one vertex's slots
+    (merged)."""
     nv, nj = len(pos), len(skin.joints)
     jsets, wsets = [], []
     for k in range(4):
@@ -705,6 +706,16 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
     if bad.any():
         repairs.append(f"{int(bad.sum())} joint indices >= {nj} in slots of weight 0 (set to 0)")
         jl[bad] = 0
+    dups = 0
+    for a in range(jl.shape[1]):  # a joint listed twice with weight: one influence (glTF forbids the repeat)
+        for b in range(a + 1, jl.shape[1]):
+            dup = (jl[:, a] == jl[:, b]) & (wl[:, a] > 0) & (wl[:, b] > 0)
+            if dup.any():
+                wl[dup, a] += wl[dup, b]
+                wl[dup, b], jl[dup, b] = 0.0, 0
+                dups += int(dup.sum())
+    if dups:
+        repairs.append(f"{dups} repeated joints in a vertex's slots (weights merged)")
     wsum = wl.sum(1)
     zero = wsum <= 1e-8
     if zero.any():
@@ -724,6 +735,9 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
     wl = wl / wsum[:, None]
     if repairs:
         warn(doc.path, f"{where}.attributes.WEIGHTS_0", "; ".join(repairs) + "; the export writes the repaired weights")
+    # Sums off by more than float32 noise (below the warning's 2e-3) are rewritten too, silently: the
+    # Khronos validator refuses them, and the run used the normalised weights.
+    if repairs or np.abs(wsum - 1.0).max() > 1e-6:
         doc.overrides[key + ("skin",)] = (jl.copy(), wl.copy())
     return jl, wl
 

@@ -30,7 +30,7 @@ import numpy as np
 from .errors import AnimaSparkError, warn
 from .gltf import GltfDocument, _Source, read_regular
 from .io import atomic_path
-from .rig import MAX_JOINTS, Primitive, Rig, Skin, _unique_names, _vertex_normals, check_joint_count
+from .rig import MAX_COORD, MAX_JOINTS, Primitive, Rig, Skin, _unique_names, _vertex_normals, check_joint_count
 from .transforms import trs_to_mat
 
 Records = dict[str, list[tuple[int, list[str]]]]
@@ -171,6 +171,8 @@ def _floats(path: Path, where: str, tokens: list[str], n: int) -> list[float]:
         raise AnimaSparkError(path, where, f"expected {n} numbers, got {' '.join(tokens[:n])!r}") from e
     if not np.all(np.isfinite(vals)):
         raise AnimaSparkError(path, where, "expected finite numbers, found NaN or inf")
+    if max(map(abs, vals)) > MAX_COORD:  # finite but no model: the frame would be fitted to it
+        raise AnimaSparkError(path, where, f"expected numbers within +-{MAX_COORD:.0e}, got {' '.join(tokens[:n])}")
     return vals
 
 

@@ -11,7 +11,7 @@ an audit hook records every file the worker opens. Then per case:
 
 - "error": an AnimaSparkError whose line is one line, names the file and the field (`needles`);
 - "repair": a warning naming the repair (`needles`), the GLB export of the repaired rig reloads
-  cleanly, and a sample of those outputs is checked by the Khronos validator;
+  cleanly, and every such output passes the Khronos validator;
 - "ok": loads without error (lazy reads: the 5 GiB buffer is never read).
 
 A sentinel file outside every model folder must never be opened, and its bytes must never appear in
@@ -542,6 +542,17 @@ def _rignet_many(folder: Path) -> Path:
 
 
 case("rignet-600-joints", "error", "render.max_joints")(_rignet_many)
+
+
+def _rignet_huge_coord(folder: Path) -> Path:
+    txt = _rignet(folder, 3)
+    lines = txt.read_text().splitlines()
+    lines[0] = " ".join(lines[0].split()[:2] + ["1e38", "0", "0"])
+    txt.write_text("\n".join(lines) + "\n")
+    return txt
+
+
+case("rignet-joint-at-1e38", "error", "line 1 (joints)", "1e+08")(_rignet_huge_coord)
 case("rignet-valid-exports", "ok")(lambda f: _rignet(f, 5))
 
 
@@ -669,6 +680,20 @@ CASES.append(
 )
 _rep("weights-rounding-negative", lambda js, b: accessor_view(js, b, prim_attr(js, "WEIGHTS_0")).__setitem__(
     (np.nonzero(accessor_view(js, b, prim_attr(js, "WEIGHTS_0")) == 0)[0][:3], 3), -1e-7), "slightly negative")  # fmt: skip
+_rep("dangling-camera-and-skeleton", lambda js, b: (js["nodes"][0].update(camera=3), js["skins"][0].update(
+    skeleton=999), js["scenes"][0]["nodes"].append(77)), "references to nothing")  # fmt: skip
+
+
+def _dup_joint(js: dict, b: bytearray) -> None:
+    j, w = accessor_view(js, b, prim_attr(js, "JOINTS_0")), accessor_view(js, b, prim_attr(js, "WEIGHTS_0"))
+    rows = np.flatnonzero((w[:, 0] > 0) & (w[:, 1] > 0))[:5]
+    j[rows, 1] = j[rows, 0]
+
+
+_rep("repeated-joint-in-vertex", _dup_joint, "repeated joints")
+_rep("weights-off-by-1e-5", lambda js, b: accessor_view(js, b, prim_attr(js, "WEIGHTS_0")).__imul__(np.float32(1 + 1e-5)),
+     "")  # fmt: skip
+CASES[-1].expect = "ok"
 _rep("dangling-material", lambda js, b: js["meshes"][0]["primitives"][0].update(material=42), "material 42")
 
 
@@ -833,14 +858,13 @@ def test_hostile_case(corpus, name):
     assert res["reloaded_joints"] == res["joints"]
 
 
-def test_a_sample_of_repaired_outputs_is_validator_clean(corpus):
+def test_every_repaired_output_is_validator_clean(corpus):
+    """Every GLB exported from a repaired (or loadable corrupted) input is valid glTF (about 35 files)."""
     from animaspark.export import gltf_validator_report, validator_errors
 
-    outs = sorted(Path(corpus["listing"][c.name]["out"]) for c in CASES if c.expect != "error")
-    outs = [o for o in outs if o.is_file()]
-    sample = random.Random(SEED).sample(outs, min(8, len(outs)))
-    sample += [Path(corpus["listing"][n]["out"]) for n in ("quirk-wasp-nan-weights", "rignet-valid-exports",
-                                                           "quirk-weights-0.98", "quirk-nan-normals")]  # fmt: skip
+    sample = [Path(corpus["listing"][c.name]["out"]) for c in CASES if c.expect != "error"]
+    sample = [o for o in sample if o.is_file()]
+    assert len(sample) >= 30
     for out in dict.fromkeys(sample):
         report = gltf_validator_report(out)
         if report is None:
