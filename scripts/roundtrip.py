@@ -109,6 +109,11 @@ def main() -> None:
                 w = csv.DictWriter(f, fieldnames=list(rows[0]))
                 w.writeheader()
                 w.writerows(rows)
+            # the ladder as the sweep pages read it: rung x tracker, mean ± std over the cases
+            from animaspark.ablation import ROUNDTRIP_METRICS, write_ablation_page
+
+            write_ablation_page(args.out / "results.html", rows, ["rung", "tracker"], ROUNDTRIP_METRICS,
+                                "Round trip", over=["case"])  # fmt: skip
 
 
 if __name__ == "__main__":
