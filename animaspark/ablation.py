@@ -141,7 +141,10 @@ def ablation_table(groups: list[Group], params: list[str], metrics: list[Metric]
     head += "".join(f'<th title="{e(m.key)}">{e(m.label)} ({e(m.unit)}){arrow[m.better]}</th>' for m in metrics)
     body = []
     for g in groups:
-        tds = "".join(f"<td>{e(g.values[p])}</td>" for p in params) + f"<td>{len(g.rows)} runs</td>"
+        tds = (
+            "".join(f"<td>{e(g.values[p])}</td>" for p in params)
+            + f"<td>{len(g.rows)} run{'s' if len(g.rows) != 1 else ''}</td>"
+        )
         for m in metrics:
             mean, std, n = g.stats(m)
             is_best = m.key in best and mean is not None and mean == best[m.key]

@@ -31,7 +31,7 @@ def _numbers_have_units(html_text: str, skip_cols: int) -> None:
             c = c.replace(" ★", "").replace("&amp;", "&")
             if c == "n/a":
                 continue
-            assert c.endswith(" runs") or any(c.endswith(u if u == "%" else f" {u}") or c.endswith(f"({u})")
+            assert c.endswith((" run", " runs")) or any(c.endswith(u if u == "%" else f" {u}") or c.endswith(f"({u})")
                                               for u in UNITS), c  # fmt: skip
 
 

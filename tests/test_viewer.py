@@ -105,7 +105,13 @@ def run(tmp_path_factory) -> Path:
     r = run_cli(["model=rigged_simple", "video=reference", "video.clip=Anim_0_Armature", "video.num_frames=9",
                  "progress=false", f"hydra.run.dir={d}"])  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "xdg-open" in r.stdout and str(d / "viewer.html") in r.stdout  # the summary names the viewer
+    # the run's closing summary: outputs, the view and why, joints found / lost, quality, how to open the viewer
+    summary = r.stdout[r.stdout.index("done: ") :]
+    assert "animation.glb" in summary and "viewer.html" in summary
+    assert re.search(r"view     -?[xyz] \(side: ", summary)
+    assert "4 of 4 found in frame 0; lost for the whole video: none" in summary
+    assert re.search(r"quality  [01]\.\d{3} \(0\.\.1, passed", summary)
+    assert f"xdg-open {d.resolve() / 'viewer.html'}" in summary
     return d
 
 
