@@ -109,6 +109,9 @@ def test_blender_glb_bones_follow_the_project_fk(model, runs, probed):
         heads = np.asarray(b[rig.joint_names[j]])
         assert heads.shape == pos[:, j].shape
         worst = max(worst, float(np.abs(heads - pos[:, j]).max()))
+    print(
+        f"{model} GLB: {len(matched)} bones x {len(pos)} frames, worst head error {worst / size:.1e} of the skeleton size"
+    )
     assert worst <= 1e-5 * size, f"{model}: worst head error {worst / size:.2e} of the skeleton size"
     assert np.ptp(pos, axis=0).max() > 1e-3 * size  # the animation moves: the check is not on a still pose
 
@@ -137,6 +140,8 @@ def test_blender_bvh_bones_follow_the_project_fk(model, runs, probed):
     # per level: an offset rounded to dec decimals (sqrt 3 half-ulps) and an angle rounded to 1e-6 deg
     tol = (max(depth) + 1) * (math.sqrt(3) * 0.5 * 10.0**-dec + math.radians(1e-6) * size) + 1e-6 * size
     worst = max(float(np.abs(np.asarray(b[n]) - pos[:, j]).max()) for n, j in zip(names, joints))
+    print(f"{model} BVH: {len(names)} joints, worst head error {worst / size:.1e} of the skeleton size "
+          f"(bound {tol / size:.1e}, {dec} decimals)")  # fmt: skip
     assert worst <= tol, f"{model}: worst BVH head error {worst:.3e} > {tol:.3e} (dec {dec})"
 
 
