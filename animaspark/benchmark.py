@@ -145,7 +145,7 @@ def _code_hash() -> str:
     return h.hexdigest()[:12]
 
 
-def run_config(case: Case, video=None, tracker=None, kinematics=None):
+def run_config(case: Case, video=None, tracker=None, kinematics=None, lift=None):
     """The pipeline's RunConfig for a case (defaults elsewhere; the gate off: every case is scored)."""
     from .config import CameraConfig, ExportConfig, ModelConfig, RenderConfig
     from .kinematics import KinematicsConfig
@@ -156,7 +156,7 @@ def run_config(case: Case, video=None, tracker=None, kinematics=None):
 
     return RunConfig(model=ModelConfig(name=case.asset.stem, path=str(case.asset)),
                      camera=CameraConfig(view=case.view), render=RenderConfig(), video=video or VideoConfig(),
-                     tracker=tracker or TrackerConfig(), kinematics=kinematics or KinematicsConfig(), lift=LiftConfig(),
+                     tracker=tracker or TrackerConfig(), kinematics=kinematics or KinematicsConfig(), lift=lift or LiftConfig(),
                      export=ExportConfig(), progress=False, quality_gate=False)  # fmt: skip
 
 
@@ -233,9 +233,11 @@ def covered_joint(ref: Reference) -> int:
 
 def run_case(case: Case, rungs: list[str], trackers: list[str], frames: int = 49, fps: float = 16.0,
              solver: str = "", sigma: float | None = None, cache: Path | None = None,
-             hooks: list[Callable[[CaseContext, Any, dict], dict]] | None = None) -> list[dict]:  # fmt: skip
+             hooks: list[Callable[[CaseContext, Any, dict], dict]] | None = None,
+             lift=None) -> list[dict]:  # fmt: skip
     """Rows (dicts) for one case: each rung x tracker ('color', 'lk', 'gt': the projected joints, all
-    visible: separates tracking from the 2D solve and the lift)."""
+    visible: separates tracking from the 2D solve and the lift). lift: the LiftConfig (default planar);
+    every row carries both ceilings, the planar oracle (`oracle`) and the depth oracle (`oracle_depth`)."""
     from .camera import Camera
     from .conditioning import VISIBLE_FRACTION
     from .evaluate import score_joints, score_round_trip
@@ -277,7 +279,10 @@ def run_case(case: Case, rungs: list[str], trackers: list[str], frames: int = 49
         ctx = CaseContext(case, rig, ref, rung, src, gt, camera, diag, joints, parents)
         for tr in trackers:
             rc = run_config(
-                case, tracker=TrackerConfig(name="color" if tr == "gt" else tr), kinematics=KinematicsConfig(**kin_kw)
+                case,
+                tracker=TrackerConfig(name="color" if tr == "gt" else tr),
+                kinematics=KinematicsConfig(**kin_kw),
+                lift=lift,
             )
             t0 = time.perf_counter()
             status = "ok"
@@ -301,6 +306,7 @@ def run_case(case: Case, rungs: list[str], trackers: list[str], frames: int = 49
                 "case": case.name, "asset": case.asset.stem, "clip": clip.short_name, "view": case.view,
                 "rung": rung, "tracker": tr, "solver": solver or "default", "status": status,
                 "recovery": d["recovery3d"], "oracle": d["oracle_recovery3d"], "ratio": ratio, "gap": d["gap3d"],
+                "oracle_depth": d["depth_oracle_recovery3d"], "lift": rc.lift.mode,
                 "recovery2d": d["recovery2d"], "oracle2d": d["oracle_recovery2d"], "gap2d": d["gap2d"],
                 "frame0_found": found0 if tr != "gt" else 1.0,
                 "track_median_px": float(np.median(e)) if len(e) else float("nan"),
@@ -337,12 +343,12 @@ def _mean(rows: list[dict], k: str) -> float:
 
 
 def case_table(rows: list[dict]) -> str:
-    lines = ["| case | rung | tracker | recovery | oracle | ratio | gap | rec 2D | oracle 2D | frame-0 found | "
-             "track med px | track p95 px | recall | extract s |", "|" + "---|" * 14]  # fmt: skip
+    lines = ["| case | rung | tracker | recovery | oracle | depth oracle | ratio | gap | rec 2D | oracle 2D | "
+             "frame-0 found | track med px | track p95 px | recall | extract s |", "|" + "---|" * 15]  # fmt: skip
     for r in rows:
         lines.append(
             f"| {r['case']} | {r['rung']} | {r['tracker']} | {r['recovery']:.3f} | {r['oracle']:.3f} | "
-            f"{r['ratio']:.2f} | {r['gap']:+.3f} | {r['recovery2d']:.3f} | {r['oracle2d']:.3f} | "
+            f"{r.get('oracle_depth', float('nan')):.3f} | {r['ratio']:.2f} | {r['gap']:+.3f} | {r['recovery2d']:.3f} | {r['oracle2d']:.3f} | "
             f"{r['frame0_found']:.2f} | {r['track_median_px']:.2f} | {r['track_p95_px']:.2f} | "
             f"{r['track_recall']:.2f} | {r['extract_s']:.2f} |"
         )

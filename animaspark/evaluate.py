@@ -9,6 +9,8 @@ in 3D, and in the image plane (components along the view axis dropped, in world 
 recovery = 1 - error / baseline error.  The planar oracle is the ceiling of a view-axis-only lift:
 every bone keeps its base-pose 3D vector turned about the view axis by the ground truth's exact
 in-plane angle change of that bone, chained from the root's in-plane ground-truth displacement.
+The depth oracle (depth.depth_oracle) is the ceiling of the foreshortening lift: every bone's exact
+in-plane part, its view-axis part from its base-pose length, the sign by continuity from the base pose.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Camera
+from .depth import depth_oracle
 from .transforms import axis_angle_to_mat
 
 
@@ -91,6 +94,7 @@ class RoundTripScores:
     base2d: float
     oracle3d: float
     oracle2d: float
+    depth_oracle3d: float = float("nan")
 
     @property
     def recovery3d(self) -> float:
@@ -108,11 +112,18 @@ class RoundTripScores:
     def oracle_recovery2d(self) -> float:
         return 1.0 - self.oracle2d / self.base2d if self.base2d > 0 else float("nan")
 
+    @property
+    def depth_oracle_recovery3d(self) -> float:
+        """The ceiling of the foreshortening lift (depth.depth_oracle): true projections in, base-pose
+        bone lengths, the sign by continuity from the base pose."""
+        return 1.0 - self.depth_oracle3d / self.base3d if self.base3d > 0 else float("nan")
+
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
         d.update(recovery3d=self.recovery3d, recovery2d=self.recovery2d, oracle_recovery3d=self.oracle_recovery3d,
                  oracle_recovery2d=self.oracle_recovery2d, gap3d=self.oracle_recovery3d - self.recovery3d,
-                 gap2d=self.oracle_recovery2d - self.recovery2d)  # fmt: skip
+                 gap2d=self.oracle_recovery2d - self.recovery2d,
+                 depth_oracle_recovery3d=self.depth_oracle_recovery3d)  # fmt: skip
         return d
 
 
@@ -123,8 +134,10 @@ def score_round_trip(
     base = gt[0]
     frozen = np.broadcast_to(base, gt.shape)
     oracle = planar_oracle(gt, base, parents, camera)
+    deep = depth_oracle(gt, base, parents, camera.view_dir)
     return RoundTripScores(
         err3d=mpjpe(rec, gt, diag), err2d=mpjpe(rec, gt, diag, camera),
         base3d=mpjpe(frozen, gt, diag), base2d=mpjpe(frozen, gt, diag, camera),
         oracle3d=mpjpe(oracle, gt, diag), oracle2d=mpjpe(oracle, gt, diag, camera),
+        depth_oracle3d=mpjpe(deep, gt, diag),
     )  # fmt: skip

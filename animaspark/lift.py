@@ -17,17 +17,39 @@ of node k is R_n(phi_k) W0_k, so its local rotation is
 Every node takes the angle of its nearest drawn ancestor-or-self (undrawn helpers follow rigidly);
 translations stay as in the base pose, except drawn roots, which move by alpha x the tracked pixel
 displacement along the camera's right and up (the component along the view axis is kept).
+
+mode (LiftConfig.mode, ../shared/notes/depth_lift.md, depth.py):
+    planar  the above (the paper's lift; kept for ablations).
+    depth   every bone's 3D vector from the solved 2D skeleton (positions_px, T J 2): its in-plane
+            part measured, its view-axis part sqrt(L^2 - |uv|^2) from its base-pose length L, the sign
+            by continuity from the base pose (depth.signed_depth).
+    auto    per bone and frame, depth only where the image shows clear foreshortening of a rigid bone
+            long enough in pixels (depth.auto_choice), the planar bone elsewhere; bones whose length
+            varies (in the rig's own clips, or above the 3D length in the video) move by translation
+            of their node: their in-plane part measured, their base depth kept.
+Each drawn joint j then gets a world rotation change Q_j = R_j Q_p: the parent's, followed by the
+rotation carrying the parent-turned base bones onto their new 3D vectors (the minimal rotation for
+one child bone, weighted Kabsch for several, pulled towards no extra turn where they cannot fix it).
+Node world transforms are (Q_a W0_n, X_a + Q_a (x0_n - x0_a)) for a its nearest drawn ancestor-or-self
+(X: the chained 3D joint positions) and the local transforms follow as W_parent^-1 W_n: rotations
+only where bones are rigid, a translation where a node must move off its parent's frame (stretchy
+bones, the children of branching joints that one rotation cannot all reach).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import depth as dp
 from .camera import Camera
+from .errors import AnimaSparkError
 from .rig import Rig
 from .transforms import axis_angle_to_mat, rotation_part
+
+LIFT_MODES = ("planar", "depth", "auto")
 
 
 @dataclass
@@ -38,19 +60,35 @@ class LiftConfig:
     # view axis by the rest of its own bone's angle, so every bone reaches its measured angle with
     # its length kept. Off: the paper's rotation-only solution.
     branch_offsets: bool = True
+    mode: str = "planar"  # planar | depth | auto (module docstring)
+    # auto: bones whose 3D length varies by more than this share over the rig's own clips are not
+    # rigid (translation/scale channels, IK targets under the root): they move by translation
+    rig_stretch: float = 0.005
+    min_px: float = 8.0  # auto: shorter bones (3D length in pixels) stay planar
+    margin: float = 0.0  # auto: depth below (1 - margin - k_noise * drift) x the 3D length
+    k_noise: float = 2.0
+    stretch: float = 0.06  # auto: image length above (1 + stretch) x the 3D length: not rigid
+    drift_share: float = 0.5  # auto: the safety rule (depth.AutoRule)
+    noise_px: float = 0.2  # auto: the least tracking noise assumed per joint (pixels)
     extra: dict = field(default_factory=dict)
+
+    def rule(self) -> dp.AutoRule:
+        return dp.AutoRule(min_px=self.min_px, margin=self.margin, k_noise=self.k_noise, stretch=self.stretch,
+                           drift_share=self.drift_share)  # fmt: skip
 
 
 @dataclass
 class LiftResult:
     """local (T, Nn, 4, 4) for every node; M (J, T, 4, 4) for the drawn joints; nodes: node index of
-    each drawn joint; rotated_nodes / translated_nodes: the nodes whose channels change."""
+    each drawn joint; rotated_nodes / translated_nodes: the nodes whose channels change; info: what the
+    lift did (mode, share of bone-frames lifted from foreshortening, bones held planar and why)."""
 
     local: np.ndarray
     M: np.ndarray
     nodes: np.ndarray
     rotated_nodes: list[int]
     translated_nodes: list[int]
+    info: dict = field(default_factory=dict)
 
 
 def node_angles(rig: Rig, joints: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -70,10 +108,28 @@ def node_angles(rig: Rig, joints: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
          phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig | None = None,
-         bone: np.ndarray | None = None) -> LiftResult:  # fmt: skip
+         bone: np.ndarray | None = None, positions_px: np.ndarray | None = None,
+         valid: np.ndarray | None = None,
+         names: list[str] | None = None) -> LiftResult:  # fmt: skip
     """See the module docstring. joints: (J,) rig joint indices of the drawn skeleton, parents (J,);
-    bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets."""
+    bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets; positions_px
+    (T, J, 2): the measured 2D joints in pixels (x right, y down; `measured_positions`), needed by
+    modes depth and auto; valid (T, J): samples that were measured (auto's evidence); names: joint
+    names for the report."""
     cfg = cfg or LiftConfig()
+    if cfg.mode not in LIFT_MODES:
+        raise AnimaSparkError("config", "lift.mode", f"expected one of {', '.join(LIFT_MODES)}, got {cfg.mode!r}")
+    res = _planar(rig, base_local, camera, joints, parents, phi, root_px, cfg, bone)
+    if cfg.mode == "planar":
+        res.info = {"mode": "planar"}
+        return res
+    if positions_px is None:
+        raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
+    return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names)
+
+
+def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
+            phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig, bone: np.ndarray | None) -> LiftResult:  # fmt: skip
     T = phi.shape[0]
     n_axis = np.cross(camera.right, camera.up)
     n_axis /= np.linalg.norm(n_axis)
@@ -121,3 +177,248 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
     nodes = rig.joint_nodes[joints]
     M = local[:, nodes].transpose(1, 0, 2, 3).copy()
     return LiftResult(local, M, nodes, rotated, translated)
+
+
+def measured_positions(
+    tracks: np.ndarray, visible: np.ndarray, estimated: np.ndarray | None = None, sigma: float = 0.5
+) -> np.ndarray:
+    """(T, J, 2) pixels: the tracked disk centres, gaps filled by interpolation, smoothed over time by
+    sigma frames: what modes depth/auto read bone lengths from. (kinematics' positions_px are forward
+    kinematics of the solved angles with the base image's bone lengths: they carry no foreshortening.)"""
+    from scipy.ndimage import gaussian_filter1d
+
+    from .kinematics import fill_tracks
+
+    seen = visible if estimated is None else (visible | estimated)
+    pos, _ = fill_tracks(tracks, seen)
+    ok = np.isfinite(pos).all(axis=(0, 2))
+    if sigma > 0 and ok.any():
+        pos[:, ok] = gaussian_filter1d(pos[:, ok], sigma, axis=0, mode="nearest")
+    return pos
+
+
+def _owner(rig: Rig, joints: np.ndarray) -> np.ndarray:
+    """(Nn,): each node's nearest drawn ancestor-or-self (index into joints), -1 for none."""
+    of_node = -np.ones(len(rig.node_names), dtype=np.int64)
+    of_node[rig.joint_nodes[joints]] = np.arange(len(joints))
+    out = -np.ones(len(rig.node_names), dtype=np.int64)
+    for n in rig.order:
+        p = rig.node_parent[n]
+        out[n] = of_node[n] if of_node[n] >= 0 else (out[p] if p >= 0 else -1)
+    return out
+
+
+def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(T, 3, 3): the smallest rotations turning directions a (T, 3) onto b (T, 3) (identity where either
+    vanishes; a half turn about an axis normal to a where they are opposite)."""
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    ok = (na > 1e-12) & (nb > 1e-12)
+    a = a / np.where(ok, na, 1.0)[:, None]
+    b = b / np.where(ok, nb, 1.0)[:, None]
+    ax = np.cross(a, b)
+    s = np.linalg.norm(ax, axis=-1)
+    c = np.clip((a * b).sum(-1), -1.0, 1.0)
+    ang = np.arctan2(s, c)
+    other = np.cross(a, np.where(np.abs(a[:, :1]) < 0.9, [[1.0, 0, 0]], [[0.0, 1, 0]]))
+    ax = np.where((s > 1e-9)[:, None], ax, other)
+    ang = np.where(ok & ((s > 1e-9) | (c < 0)), ang, 0.0)
+    return axis_angle_to_mat(ax / np.linalg.norm(ax, axis=-1, keepdims=True), ang)
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np.ndarray:
+    """(T, 3, 3): the rotation R minimising sum_k w_k |R src_k - dst_k|^2 + prior |R - I|^2 over
+    src, dst (T, K, 3), w (T, K)."""
+    m = np.einsum("tk,tki,tkj->tij", w, dst, src) + prior[:, None, None] * np.eye(3)
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return u @ vt
+
+
+def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
+                phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
+                valid: np.ndarray | None, names: list[str] | None) -> LiftResult:  # fmt: skip
+    T, J = phi.shape
+    names = names or [str(j) for j in range(J)]
+    n_axis = np.cross(camera.right, camera.up)
+    n_axis /= np.linalg.norm(n_axis)
+    base_world = rig.world(base_local)
+    nodes = rig.joint_nodes[joints]
+    x0 = base_world[nodes, :3, 3]  # J 3
+    par = np.maximum(parents, 0)
+    b0 = x0 - x0[par]
+    b0[parents < 0] = 0.0
+    length = np.linalg.norm(b0, axis=-1)
+    px = np.asarray(positions_px, dtype=np.float64)
+    uv = camera.pixel_delta_to_world(px - px[:, par])  # T J 3
+    uv[:, parents < 0] = 0.0
+    known = np.isfinite(uv).all(-1)  # T J: both ends ever seen
+    uv = np.where(known[..., None], uv, 0.0)
+    valid = known if valid is None else (valid & valid[:, par] & known)
+    sig = dp.track_noise_px(px, cfg.noise_px)  # J: position noise, pixels
+    noise = np.sqrt(sig**2 + sig[par] ** 2) / np.maximum(length / camera.alpha, 1e-9)  # J: of the length
+    bd, guess = dp.bone_vectors(uv, b0, n_axis, length, noise=noise * length)
+    planar_pos = rig.joint_positions(rig.world(planar.local))[:, joints]
+    bp = planar_pos - planar_pos[:, par]
+    info: dict = {"mode": cfg.mode}
+    if cfg.mode == "depth":
+        w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
+        stretchy = np.zeros(J, bool)
+    else:
+        st = dp.rig_stretch(rig, joints, parents) > cfg.rig_stretch if rig.clips else None
+        r0 = np.linalg.norm(b0 - (b0 @ n_axis)[:, None] * n_axis, axis=-1) / np.maximum(length, 1e-12)
+        ch = dp.auto_choice(uv, length, parents, camera.alpha, cfg.rule(), valid, st, noise, r0)
+        w, stretchy = np.where(guess, 0.0, ch.weight), ch.stretchy
+        info["sign_guess_share"] = float((guess & (ch.weight > 0)).mean())
+        info["planar_bones"] = {names[j]: why for j, why in sorted(ch.planar_bones.items())}
+        info["drift_fallback"] = [
+            names[j] for j, why in sorted(ch.planar_bones.items()) if why.startswith("length drift")
+        ]
+        info["translated_bones"] = [names[j] for j in np.flatnonzero(stretchy)]
+        info["drift_level"] = ch.drift_level
+    w = np.where(known, w, 0.0)
+    stretchy &= known.all(0)
+    bones = dp.mix(bd, bp, w, length)
+    bones[:, stretchy] = uv[:, stretchy] + (b0[stretchy] @ n_axis)[None, :, None] * n_axis
+    lifted = (w > 0) | stretchy[None]
+    info["depth_share"] = float((w > 0)[:, parents >= 0].mean()) if (parents >= 0).any() else 0.0
+    if not lifted.any():
+        planar.info = info
+        return planar
+    X = dp.chain(planar_pos, bones, parents)  # roots where the planar lift put them
+    # world rotation change per drawn joint, parents first
+    children: list[list[int]] = [[] for _ in range(J)]
+    for c in np.flatnonzero(parents >= 0):
+        children[parents[c]].append(int(c))
+    Rn = axis_angle_to_mat(np.broadcast_to(n_axis, (T, J, 3)), phi)  # T J 3 3: the planar lift's
+    Q = np.zeros((T, J, 3, 3))
+    kept = np.zeros((T, J), bool)  # the planar lift's rotation, exactly
+    for j in dp.topological(parents):
+        p = parents[j]
+        Qp = Q[:, p] if p >= 0 else np.broadcast_to(np.eye(3), (T, 3, 3))
+        kp = kept[:, p] if p >= 0 else np.ones(T, bool)
+        kids = [c for c in children[j] if length[c] > 1e-12 and not stretchy[c]]
+        kept[:, j] = kp & ~lifted[:, children[j]].any(1) if children[j] else kp
+        if not kids:
+            Qj = Qp
+        else:
+            src = np.einsum("tij,kj->tki", Qp, b0[kids])
+            dst = bones[:, kids]
+            if len(kids) == 1:
+                Qj = _min_rotation(src[:, 0], dst[:, 0]) @ Qp
+            else:
+                wk = np.broadcast_to(1.0 / length[kids], (T, len(kids)))
+                Qj = _kabsch(src, dst, wk, 1e-3 * length[kids].sum() * np.ones(T)) @ Qp
+        Q[:, j] = np.where(kept[:, j, None, None], Rn[:, j], Qj)
+    # node world transforms, then locals
+    own = _owner(rig, joints)
+    nn = len(rig.node_names)
+    world = np.repeat(base_world[None], T, axis=0)
+    for k in range(nn):
+        a = own[k]
+        if a < 0:
+            continue
+        lin = base_world[k, :3, :3]
+        world[:, k, :3, :3] = Q[:, a] @ lin
+        world[:, k, :3, 3] = X[:, a] + np.einsum("tij,j->ti", Q[:, a], base_world[k, :3, 3] - x0[a])
+    local = planar.local.copy()
+    rotated, translated = set(planar.rotated_nodes), set(planar.translated_nodes)
+    scale = float(np.ptp(x0, axis=0).max()) or 1.0
+    for k in range(nn):
+        a = own[k]
+        if a < 0 or (kept[:, a].all() and (own[rig.node_parent[k]] < 0 or kept[:, own[rig.node_parent[k]]].all())):
+            continue
+        p = rig.node_parent[k]
+        m = world[:, k] if p < 0 else np.linalg.solve(world[:, p], world[:, k])
+        local[:, k] = m
+        local[:, k, 3] = (0.0, 0.0, 0.0, 1.0)
+        if np.abs(m[:, :3, :3] - base_local[k, :3, :3]).max() > 1e-9:
+            rotated.add(k)
+        if np.abs(m[:, :3, 3] - base_local[k, :3, 3]).max() > 1e-7 * scale:
+            translated.add(k)
+        else:
+            local[:, k, :3, 3] = base_local[k, :3, 3]
+    M = local[:, nodes].transpose(1, 0, 2, 3).copy()
+    info["translated_nodes"] = len(translated)
+    return LiftResult(local, M, nodes, sorted(rotated), sorted(translated), info)
+
+
+def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = None):
+    """A round-trip hook (benchmark.run_case(hooks=[...])): re-lifts the row's extraction with each of
+    `modes` and adds recovery_<mode> (3D, the row's scored joints) and oracle_auto, the ceiling of
+    the auto lift (depth.depth_oracle with its rule and the rig's stretchy bones, from the true
+    projections; the row's oracle_depth is the pure depth lift's)."""
+    from dataclasses import replace
+
+    from .evaluate import mpjpe, score_joints
+
+    base_cfg = cfg or LiftConfig()
+
+    def hook(ctx, ex, row: dict) -> dict:
+        from .benchmark import _sub_parents
+
+        rig, cam = ctx.rig, ctx.camera
+        base_local = rig.base_local(ctx.ref.meta["model"]["base_pose"])
+        keep = score_joints(rig, ctx.joints)
+        sub = _sub_parents(ctx.parents, keep)
+        gt = ctx.gt[:, keep]
+        frozen = mpjpe(np.broadcast_to(gt[0], gt.shape), gt, ctx.diag)
+
+        def rec(x: np.ndarray) -> float:
+            return 1.0 - mpjpe(x, gt, ctx.diag) / frozen if frozen > 0 else float("nan")
+
+        n = np.cross(cam.right, cam.up)
+        st = dp.rig_stretch(rig, ctx.joints[keep], sub) > base_cfg.rig_stretch
+        out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st))}
+        tr, kin = ex.tracks, ex.kin
+        pos = measured_positions(tr.tracks, tr.visibility, tr.estimated, 0.5)
+        for m in modes:
+            t0 = time.perf_counter()
+            res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),
+                       kin.bone, positions_px=pos, valid=tr.visibility)  # fmt: skip
+            out[f"lift_{m}_s"] = time.perf_counter() - t0
+            out[f"recovery_{m}"] = rec(rig.joint_positions(rig.world(res.local))[:, ctx.joints][:, keep])
+            if m == "auto":
+                out["auto_depth_share"] = res.info.get("depth_share", 0.0)
+                out["auto_drift_fallback"] = len(res.info.get("drift_fallback", []))
+        return out
+
+    return hook
+
+
+def lift_table(rows: list[dict], modes: list[str]) -> str:
+    """Per rung x tracker, the lifts side by side (rows from run_case with lift_columns(modes)): mean
+    recovery of the rows' own lift and of each compared mode, the ceilings (planar oracle, depth
+    oracle, auto oracle), each mode's mean gain over the planar oracle, and the clips where a mode is
+    worse than planar by more than 0.03 (when planar is among the compared or the rows' lift)."""
+
+    def mean(sel: list[dict], k: str) -> float:
+        v = np.array([r.get(k, np.nan) for r in sel], dtype=np.float64)
+        v = v[np.isfinite(v)]
+        return float(v.mean()) if len(v) else float("nan")
+
+    cols = [f"recovery_{m}" for m in modes]
+    head = ["rung", "tracker", "clips", "rows' lift", "recovery", *[f"{m}" for m in modes], "planar oracle",
+            "depth oracle", "auto oracle", *[f"{m} - planar oracle" for m in modes],
+            *[f"clips {m} < planar - 0.03" for m in modes if m != "planar"]]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys = list(dict.fromkeys((r["rung"], r["tracker"]) for r in rows))
+    for rung, tr in keys:
+        sel = [r for r in rows if r["rung"] == rung and r["tracker"] == tr]
+        lift_of = sel[0].get("lift", "planar")
+        po = mean(sel, "oracle")
+        cells = [rung, tr, str(len(sel)), lift_of, f"{mean(sel, 'recovery'):.3f}"]
+        cells += [f"{mean(sel, c):.3f}" for c in cols]
+        cells += [f"{po:.3f}", f"{mean(sel, 'oracle_depth'):.3f}", f"{mean(sel, 'oracle_auto'):.3f}"]
+        cells += [f"{mean(sel, c) - po:+.3f}" for c in cols]
+        for m in modes:
+            if m == "planar":
+                continue
+            ref = "recovery_planar" if "planar" in modes else ("recovery" if lift_of == "planar" else None)
+            if ref is None:
+                cells.append("")
+                continue
+            worse = [r["case"] for r in sel if r.get(f"recovery_{m}", np.nan) < r[ref] - 0.03]
+            cells.append(f"{len(worse)}" + (f" ({', '.join(worse[:4])})" if worse else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

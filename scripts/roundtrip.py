@@ -32,9 +32,13 @@ from animaspark.paths import shared_assets_dir  # noqa: E402
 
 
 def _one(args: tuple) -> tuple[str, list[dict], str]:
-    case, rungs, trackers, frames, fps, solver, sigma, cache = args
+    case, rungs, trackers, frames, fps, solver, sigma, cache, lift_mode, compare = args
+    from animaspark.lift import LiftConfig, lift_columns
+
+    hooks = [lift_columns(tuple(compare))] if compare else None
     try:
-        return case.name, bm.run_case(case, rungs, trackers, frames, fps, solver, sigma, cache), ""
+        rows = bm.run_case(case, rungs, trackers, frames, fps, solver, sigma, cache, hooks, LiftConfig(mode=lift_mode))
+        return case.name, rows, ""
     except Exception as e:  # one broken case must not lose the others' rows
         return case.name, [], f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"
 
@@ -49,6 +53,9 @@ def main() -> None:
     ap.add_argument("--rungs", default="main", help="main | diag | all | comma-separated specs (animaspark.degrade)")
     ap.add_argument("--trackers", default="color,gt", help="color, lk, gt (perfect tracker)")
     ap.add_argument("--solver", default="", help="kinematics.solver (empty: the default)")
+    ap.add_argument("--lift", default="planar", choices=["planar", "depth", "auto"], help="lift.mode of the rows")
+    ap.add_argument("--lift-compare", default="", help="also lift every row with these modes (e.g. auto,depth): "
+                    "columns recovery_<mode>, oracle_auto (animaspark/lift.py lift_columns)")  # fmt: skip
     ap.add_argument("--sigma", type=float, default=None, help="kinematics.sigma (default: the config's)")
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--fps", type=float, default=16.0)
@@ -70,7 +77,9 @@ def main() -> None:
         return
     cache = args.cache if str(args.cache) else None
     trackers = [t.strip() for t in args.trackers.split(",") if t.strip()]
-    jobs = [(c, rungs, trackers, args.frames, args.fps, args.solver, args.sigma, cache) for c in cases]
+    compare = [m.strip() for m in args.lift_compare.split(",") if m.strip()]
+    jobs = [(c, rungs, trackers, args.frames, args.fps, args.solver, args.sigma, cache, args.lift, compare)
+            for c in cases]  # fmt: skip
     rows: list[dict] = []
     failed: list[str] = []
     t0 = time.perf_counter()
@@ -93,6 +102,10 @@ def main() -> None:
             f"trackers {', '.join(trackers)}, solver {args.solver or 'default'}, {args.frames} frames at {args.fps:g} fps",
             "", "## Summary per rung (ratio = mean recovery / mean planar oracle; worst clip: recovery / its clean "
             "oracle)", "", bm.summary_table(rows), ""]  # fmt: skip
+    if compare:
+        from animaspark.lift import lift_table
+
+        text += [f"## Lifts compared (rows: lift.mode={args.lift})", "", lift_table(rows, compare), ""]
     for tr in trackers:
         text += [f"## Recovery per clip and rung, tracker {tr}", "", bm.pivot_table(rows, tr), ""]
     text += ["## Every case", "", bm.case_table(rows), ""]

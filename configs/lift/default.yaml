@@ -4,3 +4,16 @@ translate_root: true
 # turns each child's offset about the view axis so every bone reaches its own measured angle
 # (length kept). false: the paper's rotation-only solution (an ablation).
 branch_offsets: true
+# planar: the paper's view-axis lift (ablation) | depth: every bone's view-axis component from its
+# foreshortening (image length vs 3D length, sign by continuity from the base pose) | auto: depth
+# only where a rigid bone, long in pixels, is clearly foreshortened; planar elsewhere; bones whose
+# length varies move by translation (animaspark/lift.py, animaspark/depth.py)
+mode: planar
+# auto: bones whose 3D length varies by more than this share over the rig's own clips are not rigid
+rig_stretch: 0.005
+min_px: 8.0         # auto: bones shorter than this in pixels stay planar
+margin: 0.0         # auto: depth where image length < (1 - margin - k_noise * drift) x 3D length
+k_noise: 2.0        # auto: drift = 90th percentile of how far image lengths exceed the 3D length
+stretch: 0.06       # auto: image length above (1 + stretch) x 3D length somewhere: not rigid
+drift_share: 0.5    # auto, the safety rule: drift > drift_share x the foreshortening read: planar
+noise_px: 0.2       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts)

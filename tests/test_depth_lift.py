@@ -1,0 +1,285 @@
+"""Depth from foreshortening (lift.mode=depth|auto, animaspark/depth.py): analytic cases against pure
+geometry (a bone swung towards the camera by a known angle, a bone through the image plane, an
+in-plane turn left alone, a stretchy bone, a drifting bone), the round trip's gt rows on a real clip,
+and an end-to-end run writing report.json's lift section."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from animaspark import depth as dp
+from animaspark.camera import ModelAxes, make_camera
+from animaspark.errors import AnimaSparkError
+from animaspark.kinematics import KinematicsConfig, solve_kinematics
+from animaspark.lift import LiftConfig, lift
+from animaspark.render import drawn_joints
+from animaspark.rig import load_rig
+from animaspark.transforms import axis_angle_to_mat, rotation_part
+
+from .conftest import asset, run_cli
+
+YUP = ModelAxes(np.array([0.0, 1, 0]), np.array([0.0, 0, 1]), "", "")
+
+
+def _setup(name: str = "fox_quaternius.glb", view: str = "side"):
+    rig = load_rig(asset(name))
+    idx, par = drawn_joints(rig)
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    cam, _ = make_camera(p0, view, YUP, 832, 480)
+    return rig, idx, par, cam
+
+
+def _swing(rig, base_local: np.ndarray, node: int, axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(T, Nn, 4, 4): base_local with `node`'s world rotation turned about the world `axis` by angles (T,)
+    (its subtree turns with it)."""
+    W = rotation_part(rig.world(base_local))
+    p = rig.node_parent[node]
+    Rp = W[p] if p >= 0 else np.eye(3)
+    out = np.repeat(base_local[None], len(angles), 0).copy()
+    G = axis_angle_to_mat(np.broadcast_to(axis, (len(angles), 3)), angles)
+    out[:, node, :3, :3] = np.einsum("ij,tjk,kl,lm->tim", Rp.T, G, Rp, base_local[node, :3, :3])
+    return out
+
+
+def _swing_case(tilt0: float, tilt1: float, T: int = 9):
+    """The fox's longest single-child rigid bone, tilted out of the image plane by tilt0 in the base pose
+    and swung to tilt1 (radians, towards the camera for positive angles) over T frames."""
+    rig, idx, par, cam = _setup()
+    n = np.cross(cam.right, cam.up)  # towards the camera
+    P = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    stretch = dp.rig_stretch(rig, idx, par)
+    nk = np.bincount(par[par >= 0], minlength=len(idx))
+    best = None
+    for c in np.flatnonzero(par >= 0):
+        j = par[c]
+        if nk[j] != 1 or stretch[c] > 1e-4 or par[j] < 0:
+            continue
+        b = P[c] - P[j]
+        inplane = b - (b @ n) * n
+        score = np.linalg.norm(inplane) if abs(b @ n) < 0.05 * np.linalg.norm(b) else 0
+        if best is None or score > best[0]:
+            best = (score, int(j), int(c))
+    _, j, c = best
+    node = int(rig.joint_nodes[idx[j]])
+    b = P[c] - P[j]
+    u = np.cross(b, n)
+    u /= np.linalg.norm(u)  # turning about u tilts the bone towards +n for positive angles
+    base = _swing(rig, rig.rest_local, node, u, np.array([tilt0]))[0]
+    clip = _swing(rig, rig.rest_local, node, u, np.linspace(tilt0, tilt1, T))
+    gt = rig.joint_positions(rig.world(clip))[:, idx]
+    px, _ = cam.project(gt)
+    return rig, idx, par, cam, base, gt, px, j, c, n
+
+
+@pytest.mark.parametrize("mode", ["depth", "auto"])
+@pytest.mark.parametrize("tilt0,tilt1", [(0.35, 0.9), (-0.35, -0.9)])
+def test_bone_swung_towards_camera_is_recovered_with_sign_and_magnitude(mode, tilt0, tilt1):
+    rig, idx, par, cam, base, gt, px, j, c, n = _swing_case(tilt0, tilt1)
+    vis = np.ones(px.shape[:2], bool)
+    kin = solve_kinematics(px, vis, px[0], par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    res = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode=mode), kin.bone, positions_px=px)
+    rec = rig.joint_positions(rig.world(res.local))[:, idx]
+    b_gt, b_rec = gt[:, c] - gt[:, j], rec[:, c] - rec[:, j]
+    L = np.linalg.norm(b_gt[0])
+    tilt_gt = np.arcsin(np.clip(b_gt @ n / L, -1, 1))
+    tilt_rec = np.arcsin(np.clip(b_rec @ n / L, -1, 1))
+    assert np.allclose(tilt_gt, np.linspace(tilt0, tilt1, len(gt)), atol=1e-6)
+    assert np.abs(tilt_rec - tilt_gt).max() < np.radians(0.5), np.degrees(tilt_rec - tilt_gt)
+    scale = np.ptp(gt[0], axis=0).max()
+    assert np.abs(rec - gt).max() < 1e-3 * scale
+    # the planar lift cannot: it keeps the base tilt
+    planar = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode="planar"), kin.bone)
+    pb = rig.joint_positions(rig.world(planar.local))[:, idx]
+    assert abs(np.arcsin((pb[-1, c] - pb[-1, j]) @ n / L) - tilt0) < 1e-6
+    # rotations only: the bone's own channel is a rotation, M keeps its shape
+    assert res.M.shape == (len(idx), len(gt), 4, 4)
+    assert int(rig.joint_nodes[idx[j]]) in res.rotated_nodes
+
+
+def test_bone_through_the_image_plane_keeps_turning():
+    """Angular-velocity continuity: a bone sweeping through the plane comes out on the other side."""
+    T = 21
+    ang = np.linspace(0.6, -0.6, T)  # tilt out of the plane, crossing 0 at the middle frame
+    b = np.stack([np.cos(ang), np.zeros(T), np.sin(ang)], -1)[:, None]  # T 1 3, n = +z
+    n = np.array([0.0, 0, 1])
+    uv = b - (b @ n)[..., None] * n
+    z, guess = dp.signed_depth(uv, dp.depth_magnitude(uv, np.ones(1)), b[0], n)
+    assert np.allclose(z[:, 0], np.sin(ang), atol=1e-9)
+    assert not guess.any()
+    # one that turns back before the plane (by more than a frame's motion) stays on its own side
+    ang2 = 0.6 * (np.linspace(-1, 1, T) ** 2) + 0.08
+    b2 = np.stack([np.cos(ang2), np.zeros(T), np.sin(ang2)], -1)[:, None]
+    uv2 = b2 - (b2 @ n)[..., None] * n
+    z2, _ = dp.signed_depth(uv2, dp.depth_magnitude(uv2, np.ones(1)), b2[0], n)
+    assert np.allclose(z2[:, 0], np.sin(ang2), atol=1e-9)
+
+
+def test_leaving_the_plane_from_rest_is_a_guess_and_auto_stays_planar():
+    """A bone in the image plane that starts to tilt: continuity cannot tell towards or away; auto
+    keeps the planar bone there (and the depth mode guesses)."""
+    rig, idx, par, cam, base, gt, px, j, c, n = _swing_case(0.0, 0.8)
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px[0], par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    res = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode="auto"), kin.bone, positions_px=px)
+    planar = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode="planar"), kin.bone)
+    rec = rig.joint_positions(rig.world(res.local))[:, idx]
+    pl = rig.joint_positions(rig.world(planar.local))[:, idx]
+    assert np.abs(rec[:, c] - pl[:, c]).max() < 1e-6 * np.ptp(gt[0], axis=0).max()
+    assert res.info["sign_guess_share"] > 0
+
+
+@pytest.mark.parametrize("name", ["fox_quaternius.glb", "cesium_man.glb"])
+@pytest.mark.parametrize("view", ["side", "front", "top"])
+def test_in_plane_turn_is_untouched_by_auto(name, view):
+    """A subtree turned about the view axis keeps every image length: auto gives the planar lift."""
+    rig, idx, par, cam = _setup(name, view)
+    n = np.cross(cam.right, cam.up)
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    j = int(next(k for k in range(len(idx)) if par[k] >= 0 and (par == k).sum() == 1))
+    sub = [j]
+    for k in range(len(idx)):
+        a = par[k]
+        while a >= 0 and a != j:
+            a = par[a]
+        if a == j:
+            sub.append(k)
+    T = 7
+    theta = np.linspace(0, 0.7, T)
+    gt = np.repeat(p0[None], T, 0)
+    for t in range(T):
+        gt[t, sub] = p0[j] + (p0[sub] - p0[j]) @ axis_angle_to_mat(n, theta[t]).T
+    px, _ = cam.project(gt)
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px[0], par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px)
+    planar = lift(*args, LiftConfig(mode="planar"), kin.bone)
+    auto = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=px)
+    assert auto.info["depth_share"] == 0.0
+    assert np.allclose(auto.local, planar.local, atol=1e-9)
+    rec = rig.joint_positions(rig.world(auto.local))[:, idx]
+    assert np.abs(rec - gt).max() < 1e-6 * np.ptp(p0, axis=0).max()
+
+
+def test_stretchy_bones_stay_planar_or_move_by_translation():
+    """A bone whose image length grows past its 3D length is not rigid: no depth from it. Seen only in
+    the video it stays planar; one the rig's own clips stretch (`stretchy`) moves by translation."""
+    rig, idx, par, cam = _setup()
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    nk = np.bincount(par[par >= 0], minlength=len(idx))
+    leaves = [c for c in np.flatnonzero(par >= 0) if nk[c] == 0]
+    c = max(leaves, key=lambda k: np.linalg.norm(p0[k] - p0[par[k]]))
+    j = par[c]
+    T = 9
+    s = 1.0 + 0.3 * np.sin(np.linspace(0, np.pi, T))  # up to 30% longer
+    gt = np.repeat(p0[None], T, 0)
+    gt[:, c] = p0[j] + s[:, None] * (p0[c] - p0[j])
+    px, _ = cam.project(gt)
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px[0], par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    names = [str(k) for k in range(len(idx))]
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px)
+    res = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=px, names=names)
+    planar = lift(*args, LiftConfig(mode="planar"), kin.bone)
+    assert "length varies in the clip" in res.info["planar_bones"][names[c]]
+    rec = rig.joint_positions(rig.world(res.local))[:, idx]
+    pl = rig.joint_positions(rig.world(planar.local))[:, idx]
+    scale = np.ptp(p0, axis=0).max()
+    assert np.abs(rec[:, c] - pl[:, c]).max() < 1e-6 * scale
+    # the same bone known to stretch in the rig: its joint follows the image by translation
+    u = cam.view_dir
+    uv = cam.pixel_delta_to_world(px - px[:, np.maximum(par, 0)])
+    length = np.linalg.norm(p0 - p0[np.maximum(par, 0)], axis=-1)
+    st = np.zeros(len(idx), bool)
+    st[c] = True
+    ch = dp.auto_choice(uv, length, par, cam.alpha, stretchy=st)
+    assert ch.stretchy[c] and ch.weight[:, c].max() == 0
+    oracle = dp.depth_oracle(gt, gt[0], par, -u, "auto", cam.alpha, stretchy=st)
+    d = oracle[:, c] - gt[:, c]
+    assert np.abs(d).max() < 1e-6 * scale, "in-plane part measured, depth of the base kept"
+
+
+def test_length_drift_of_the_order_of_the_foreshortening_falls_back_to_planar():
+    """The safety rule for generated video: a bone whose image length wanders above and below its 3D
+    length as much as it would be read foreshortened stays planar, and the report says so."""
+    rig, idx, par, cam = _setup()
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    px0, _ = cam.project(p0)
+    T = 41
+    rng = np.random.default_rng(0)
+    px = np.repeat(px0[None], T, 0)
+    drift = np.zeros((T, len(idx)))
+    for c in np.flatnonzero(par >= 0):
+        drift[:, c] = 0.04 * np.sin(np.linspace(0, 4 * np.pi, T) + rng.uniform(0, 6))
+        px[:, c] = px[:, par[c]] + (1 + drift[:, c, None]) * (px0[c] - px0[par[c]])
+    # re-chain so each bone's image length is (1 + drift) x its base image length
+    for c in dp.topological(par):
+        if par[c] >= 0:
+            px[:, c] = px[:, par[c]] + (1 + drift[:, c, None]) * (px0[c] - px0[par[c]])
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px0, par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    names = [str(k) for k in range(len(idx))]
+    cfg = LiftConfig(mode="auto", rig_stretch=10.0, stretch=0.2)  # nothing counts as stretchy here
+    res = lift(rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px, cfg, kin.bone, positions_px=px, names=names)
+    long_bones = [c for c in np.flatnonzero(par >= 0) if np.linalg.norm(px0[c] - px0[par[c]]) > 20]
+    assert long_bones
+    fell = set(res.info["drift_fallback"])
+    assert all(names[c] in fell for c in long_bones)
+    assert res.info["depth_share"] == 0.0
+
+
+def test_bad_lift_mode_and_missing_positions():
+    rig, idx, par, cam = _setup()
+    T = 3
+    phi, root = np.zeros((T, len(idx))), np.zeros((T, len(idx), 2))
+    with pytest.raises(AnimaSparkError, match="lift.mode"):
+        lift(rig, rig.rest_local, cam, idx, par, phi, root, LiftConfig(mode="sideways"))
+    with pytest.raises(AnimaSparkError, match="solved 2D joint positions"):
+        lift(rig, rig.rest_local, cam, idx, par, phi, root, LiftConfig(mode="auto"))
+
+
+def test_lift_time_81_frames():
+    """The lift stays a negligible share of the post-video time (target 0.1 s for 81 frames, 64 joints;
+    the bound here is loose: the machine is shared)."""
+    rig, idx, par, cam = _setup()
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    T = 81
+    rng = np.random.default_rng(1)
+    px0, _ = cam.project(p0)
+    px = px0[None] + np.cumsum(rng.normal(0, 0.3, (T, len(idx), 2)), 0)
+    px[0] = px0
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px0, par, KinematicsConfig())
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode="auto"), kin.bone)
+    lift(*args, positions_px=px)  # the rig's stretch table is cached per rig
+    t0 = time.perf_counter()
+    lift(*args, positions_px=px)
+    assert time.perf_counter() - t0 < 0.5
+
+
+def test_round_trip_gt_rows_show_both_ceilings_and_auto_beats_planar():
+    """A real clip rendered and lifted from the true projections (gt tracker): the robot waves seen
+    from the front, its arm swinging towards the camera, out of the image plane."""
+    from animaspark import benchmark as bm
+    from animaspark.lift import lift_columns
+
+    path = asset("wide/leela_quaternius.glb")
+    case = bm.Case(path, load_rig(path).find_clip("Hello").name, "front")
+    rows = bm.run_case(case, ["none"], ["gt"], frames=25, hooks=[lift_columns(("auto", "depth"))])
+    (r,) = rows
+    assert r["oracle"] < 0.6 and r["oracle_depth"] > 0.95  # the planar ceiling is low; depth's is high
+    assert r["oracle_auto"] > 0.95
+    assert abs(r["recovery"] - r["oracle"]) < 0.03  # the planar lift reaches its ceiling here
+    assert r["recovery_depth"] > 0.95
+    assert r["recovery_auto"] > r["oracle"] + 0.15
+
+
+def test_pipeline_auto_writes_its_report(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli(["model=rigged_simple", "video=reference", "video.clip=Anim_0_Armature", "video.num_frames=9",
+                 "lift.mode=auto", "export.preview=false", f"hydra.run.dir={out}"])  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["lift"]["mode"] == "auto" and "depth_share" in rep["lift"] and "planar_bones" in rep["lift"]
+    assert (out / "animation.glb").is_file() and (out / "animation.bvh").is_file()
+    r = run_cli(["model=rigged_simple", "video=reference", "video.clip=Anim_0_Armature", "video.num_frames=9",
+                 "lift.mode=sideways", "stage=lift", f"hydra.run.dir={tmp_path / 'bad'}"])  # fmt: skip
+    assert r.returncode == 2 and "lift.mode" in r.stderr and "Traceback" not in r.stderr
