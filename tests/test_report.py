@@ -136,3 +136,18 @@ def test_report_for_12_job_sweep_is_fast_and_readable(sweep12):
     for src in re.findall(r'<iframe id="viewer" src="([^"]+)"', page) + re.findall(r'<option value="([^"]+)"', page):
         assert (sweep12 / src).is_file(), src  # every run's viewer.html, relative to the page
     assert page.count("<option") == 12
+    # and in a browser: the page itself (tables, plots) is up well within the same budget
+    from animaspark.viewer import chromium
+    from tests.chrome_cdp import Chrome
+
+    if chromium() is None:
+        pytest.skip("chromium not installed (scripts/setup.sh installs it)")
+    with Chrome(chromium(), sweep12 / ".chrome") as c:
+        c.open()
+        c.navigate((sweep12 / "report.html").as_uri())
+        c.wait_for("document.readyState === 'complete'", 60)
+        t = c.eval("(t => ({dom: t.domContentLoadedEventEnd - t.startTime, load: t.loadEventEnd - t.startTime}))"
+                   "(performance.getEntriesByType('navigation')[0])")  # fmt: skip
+        errors = [m for m in c.console() if "GL Driver Message" not in m]
+    print(f"report.html in Chromium: DOM ready {t['dom']:.0f} ms, loaded with the viewer frame {t['load']:.0f} ms")
+    assert t["dom"] < 3000 and errors == [], errors
