@@ -225,6 +225,10 @@ def _parse_json(path: Path, data: bytes, where: str) -> Any:
     if data.startswith(UTF8_BOM):
         warn(path, where, "starts with a UTF-8 byte order mark (not allowed in glTF); ignored it")
         data = data[len(UTF8_BOM) :]
+    if data.endswith(b"\0"):  # some exporters pad the JSON chunk with NULs instead of spaces
+        stripped = data.rstrip(b"\0")
+        warn(path, where, f"padded with {len(data) - len(stripped)} NUL bytes (spaces expected); ignored them")
+        data = stripped
     try:
         return json.loads(data.decode("utf-8"))
     except RecursionError as e:

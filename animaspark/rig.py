@@ -301,6 +301,7 @@ MAX_JOINTS = 500  # the default of render.max_joints
 MAX_COORD = 1e8  # |coordinate| beyond this (in the file's units) is garbage, not a model: refused
 MAX_VERTICES = 1 << 22  # over all primitives: skinning holds a few (V, 3, 4) float64 arrays per frame
 MAX_FACES = 1 << 23
+MAX_PRIMITIVES = 1 << 14  # drawn primitives (each costs a few reads and a draw call per frame)
 
 
 def load_rig(path: str | Path, max_joints: int = MAX_JOINTS) -> Rig:
@@ -578,6 +579,12 @@ def _scene_nodes(doc: GltfDocument, parent: np.ndarray) -> np.ndarray:
 def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
     materials = doc.get("materials")
     textures_cache: dict[int, np.ndarray | None] = {}
+    meshes = doc.get("meshes")
+    n_prims = sum(len(meshes[n["mesh"]]["primitives"]) for i, n in enumerate(nodes)
+                  if "mesh" in n and in_scene[i] and n["mesh"] < len(meshes))  # fmt: skip
+    if n_prims > MAX_PRIMITIVES:  # counted before any is read
+        raise doc.err("meshes", f"expected at most {MAX_PRIMITIVES} primitives in the scene, got {n_prims} "
+                                "(merge meshes)")  # fmt: skip
     prims: list[Primitive] = []
     total_v = total_f = 0
     for ni, node in enumerate(nodes):

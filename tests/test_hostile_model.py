@@ -128,8 +128,14 @@ def _mutated(folder: Path, mutate: Callable[[dict, bytearray], Any], fmt: str = 
     return _write(folder, js, buf, fmt)
 
 
+class _MissingAsset(Exception):
+    """A real asset this case mutates is not on this machine (../shared absent): the case is skipped."""
+
+
 def _asset_copy(folder: Path, name: str) -> Path:
     src = ASSETS / name if (ASSETS / name).exists() else ASSETS / "wide" / name
+    if not src.is_file():
+        raise _MissingAsset(name)
     dst = folder / name
     dst.write_bytes(src.read_bytes())
     return dst
@@ -632,6 +638,32 @@ def _bom(folder: Path) -> Path:
 case("quirk-utf8-bom", "repair", "byte order mark")(_bom)
 
 
+def _nul_padded(folder: Path) -> Path:
+    js, buf = _rig()
+    text = json.dumps(js)
+    data = bytearray(_glb_from_text(text + " " * (-len(text) % 4), buf))
+    (jlen,) = struct.unpack_from("<I", data, 12)
+    pad = b"\0" * 8
+    data[20 + jlen : 20 + jlen] = pad  # the JSON chunk grows by 8 NULs
+    struct.pack_into("<I", data, 12, jlen + 8)
+    struct.pack_into("<I", data, 8, len(data))
+    (folder / "m.glb").write_bytes(bytes(data))
+    return folder / "m.glb"
+
+
+case("quirk-json-chunk-nul-padding", "repair", "NUL bytes")(_nul_padded)
+
+
+def _many_prims(folder: Path) -> Path:
+    js, buf = _rig()
+    prim = js["meshes"][0]["primitives"][0]
+    js["meshes"][0]["primitives"] = [dict(prim) for _ in range(17000)]
+    return _write(folder, js, buf)
+
+
+case("huge-17000-primitives", "error", "primitives")(_many_prims)
+
+
 def _texture(folder: Path, how: str) -> Path:
     import cv2
 
@@ -810,11 +842,15 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     outside.mkdir()
     (outside / "secret.bin").write_bytes(SECRET * 64)
     (outside / "secret.png").write_bytes(b"\x89PNG\r\n\x1a\n" + SECRET * 64)
-    listing = []
+    listing, missing = [], {}
     for i, c in enumerate(CASES):
         folder = root / "models" / f"{i:03d}"
         folder.mkdir(parents=True)
-        path = c.build(folder)
+        try:
+            path = c.build(folder)
+        except _MissingAsset as e:
+            missing[c.name] = str(e)
+            continue
         listing.append({"name": c.name, "path": str(path), "export": c.expect != "error",
                         "out": str(root / "out" / f"{i:03d}" / "animation.glb")})  # fmt: skip
     (root / "cases.json").write_text(json.dumps({"sentinel_dir": str(outside), "cases": listing}))
@@ -823,7 +859,7 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
     results = json.loads((root / "results.json").read_text())
-    return {"root": root, "results": results, "listing": {c["name"]: c for c in listing}}
+    return {"root": root, "results": results, "listing": {c["name"]: c for c in listing}, "missing": missing}
 
 
 def test_corpus_is_large_and_seeded():
@@ -836,6 +872,8 @@ def test_corpus_is_large_and_seeded():
 @pytest.mark.parametrize("name", [c.name for c in CASES])
 def test_hostile_case(corpus, name):
     c = next(c for c in CASES if c.name == name)
+    if name in corpus["missing"]:
+        pytest.skip(f"asset {corpus['missing'][name]} is not on this machine")
     res = corpus["results"][name]
     path = corpus["listing"][name]["path"]
     assert res["kind"] != "crash", res.get("trace")
@@ -862,7 +900,9 @@ def test_every_repaired_output_is_validator_clean(corpus):
     """Every GLB exported from a repaired (or loadable corrupted) input is valid glTF (about 35 files)."""
     from animaspark.export import gltf_validator_report, validator_errors
 
-    sample = [Path(corpus["listing"][c.name]["out"]) for c in CASES if c.expect != "error"]
+    sample = [
+        Path(corpus["listing"][c.name]["out"]) for c in CASES if c.expect != "error" and c.name in corpus["listing"]
+    ]
     sample = [o for o in sample if o.is_file()]
     assert len(sample) >= 30
     for out in dict.fromkeys(sample):
