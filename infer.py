@@ -32,7 +32,7 @@ _NOISE = ("full_key:", "object_type", "reference_type", "Config search path", "p
 def main(cfg: DictConfig) -> None:
     from animaspark.pipeline import run
 
-    hydra_entry(cfg, run)
+    hydra_entry(cfg, run, clean_outputs=True)
 
 
 def _one_line(text: str) -> str:

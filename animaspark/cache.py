@@ -33,15 +33,19 @@ def digest(*parts: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+# what a RigNet folder given as model.path holds that a run may read: rig, mesh, material, textures
+_MODEL_FOLDER_SUFFIXES = {".txt", ".obj", ".mtl", ".png", ".jpg", ".jpeg"}
+
+
 def path_digest(path: str | Path) -> str:
-    """SHA-256 of a file, or of a folder's regular files (names and contents, sorted; e.g. a RigNet
-    folder given as model.path: its rig.txt and mesh)."""
+    """SHA-256 of a file, or of a model folder's files (names and contents, sorted; e.g. a RigNet
+    folder given as model.path: its rig.txt, mesh and textures)."""
     path = Path(path)
     if not path.is_dir():
         return _file_sha256(path)
     h = hashlib.sha256()
     for p in sorted(path.iterdir()):
-        if p.is_file():
+        if p.suffix.lower() in _MODEL_FOLDER_SUFFIXES and p.is_file():
             h.update(p.name.encode() + b"\0" + _file_sha256(p).encode())
     return h.hexdigest()
 
@@ -66,7 +70,10 @@ class StageCache:
         if not (self.enabled and kf.is_file()):
             return False
         try:
-            stored = json.loads(kf.read_text())
+            text = kf.read_text()
+            if len(text.strip()) == 32 and all(c in "0123456789abcdef" for c in text.strip()):
+                return False  # a key of CACHE_VERSION 1 (no output digests): recomputed without a word
+            stored = json.loads(text)
             if stored.get("key") != key:
                 return False
             sums = stored["outputs"]

@@ -4,10 +4,11 @@ Entry points (infer.py, train_lora.py, ...) hand their composed config here; thi
 mapping with `to_container` (OmegaConf) or a plain dict. `run_entry` is Hydra-free (tests call it in
 process); `hydra_entry` only reads the run dir, mode and overrides from Hydra's runtime config.
 
-A failed or interrupted run (an AnimaSparkError, an OS error such as a full disk or a read-only run
-dir, Ctrl-C, SIGTERM) removes every file it created or rewrote in the run dir, and the folders it
-made; files of earlier runs that it did not touch stay. A quality-gate stop keeps report.json (the
-scores) and candidates/. Temp files a killed run (SIGKILL) left are swept when the next run starts.
+With clean_outputs (infer.py), a failed or interrupted run (an AnimaSparkError, an OS error such as
+a full disk or a read-only run dir, Ctrl-C, SIGTERM) removes every file it created or rewrote in the
+run dir, and the folders it made; files of earlier runs that it did not touch stay. A quality-gate
+stop keeps report.json (the scores) and candidates/. Temp files a killed run (SIGKILL) left are
+swept when the next run starts.
 """
 
 from __future__ import annotations
@@ -67,9 +68,10 @@ def _overrides() -> list[str]:
         return []
 
 
-def hydra_entry(cfg: Any, run: Callable[[dict, Path], Any]) -> Any:
-    """Resolve the config to a dict, run, and turn user errors into one line + exit code 2."""
-    return run_entry(cfg, run, _run_dir(), _overrides(), _multirun())
+def hydra_entry(cfg: Any, run: Callable[[dict, Path], Any], clean_outputs: bool = False) -> Any:
+    """Resolve the config to a dict, run, and turn user errors into one line + exit code 2.
+    clean_outputs: see run_entry (infer.py sets it; curation and training keep what they wrote)."""
+    return run_entry(cfg, run, _run_dir(), _overrides(), _multirun(), clean_outputs)
 
 
 class Terminated(BaseException):
@@ -77,15 +79,20 @@ class Terminated(BaseException):
 
 
 def run_entry(cfg: Any, run: Callable[[dict, Path], Any], run_dir: str | Path, overrides: list[str] | None = None,
-              multirun: bool = False) -> Any:  # fmt: skip
+              multirun: bool = False, clean_outputs: bool = True) -> Any:  # fmt: skip
     """run(cfg as a dict, run_dir) with the one-line error contract: exit 2 (or, in a sweep, an error
-    report.json and go on), exit 130 on Ctrl-C and 143 on SIGTERM; nothing this run wrote is left."""
+    report.json and go on), exit 130 on Ctrl-C and 143 on SIGTERM.
+
+    clean_outputs: a failed run removes every file it wrote in the run dir and temp files of killed
+    runs are swept first (inference). Without it (curation's crash-safe manifest, training's
+    checkpoints: what an interrupted job wrote is its progress) only a new run dir's log and empty
+    folders go."""
     warnings.formatwarning = _format_warning
     logging.getLogger("animaspark").setLevel(logging.INFO)
     logging.getLogger("OpenGL").setLevel(logging.WARNING)
     logging.raiseExceptions = False  # a log file on a full disk must not print a traceback of its own
     run_dir = Path(run_dir)
-    guard = RunDirGuard(run_dir)
+    guard = RunDirGuard(run_dir, clean_outputs)
     try:
         with _sigterm_raises():
             container = cfg if isinstance(cfg, dict) else _to_container(cfg)
@@ -179,13 +186,14 @@ class RunDirGuard:
     existing folder of the user's). Hydra's job log is kept unless the run dir was new. Temp files a
     killed run left are swept here, before the run starts."""
 
-    def __init__(self, run_dir: Path):
+    def __init__(self, run_dir: Path, clean_outputs: bool = True):
         from .io import sweep_temps
 
         self.run_dir = Path(run_dir)
+        self.clean_outputs = clean_outputs
         self.existed_dirs = {d for d in _SUBDIRS if (self.run_dir / d).is_dir()}
         gone = []
-        for d in ("", *_SUBDIRS):
+        for d in ("", *_SUBDIRS) if clean_outputs else ():
             with contextlib.suppress(OSError):
                 gone += sweep_temps(self.run_dir / d)
         if gone:
@@ -215,6 +223,18 @@ class RunDirGuard:
 
     def clean(self, keep: tuple[str, ...] = ()) -> None:
         """Remove the files this run created or rewrote (except `keep`: names or folders at the top)."""
+        if not self.clean_outputs:
+            if self.fresh:  # a new run dir: Hydra's log and empty folders (what the old entry removed)
+                for p in self.run_dir.glob("*.log"):
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+                for d in sorted(self.run_dir.rglob("*"), key=lambda q: len(q.parts), reverse=True):
+                    if d.is_dir() and not d.is_symlink():
+                        with contextlib.suppress(OSError):
+                            d.rmdir()
+                with contextlib.suppress(OSError):
+                    self.run_dir.rmdir()
+            return
         for rel, sig in self._scan().items():
             top = rel.split("/", 1)[0]
             log_file = rel.endswith(".log") and "/" not in rel  # Hydra's job log: this run's only if the dir is new

@@ -502,7 +502,10 @@ def test_repairs_did_what_they_say(results):
     """The ok cases really did the thing: the prompt file's text, the registration, the frame cap."""
     assert results["prompt-prompt_unicode"]["report"]["prompt"] == "un chien qui court, vite: très vite — 犬が走る"
     reg = results["file-rescaled-shifted"]["report"]["registration"]
-    assert reg["applied"] and abs(reg["scale"] - 1 / 0.95) < 0.01 and abs(reg["shift_px"][0] + 0.03 * 320 / 0.95) < 1.5
+    # the inverse of "scale 0.95 about the centre, then shift 3% of the width": x = (x' - c - 9.6) / 0.95 + c
+    c = (320 - 1) / 2
+    assert reg["applied"] and abs(reg["scale"] - 1 / 0.95) < 0.01
+    assert abs(reg["shift_px"][0] - (c * (1 - 1 / 0.95) - 0.03 * 320 / 0.95)) < 1.0, reg
     assert results["file-too-long-capped"]["report"]["truncated_to"] == 12
     assert results["file-too-long-capped"]["report"]["frames"] == 12
     assert "conditioning.png" in results["rignet-folder"]["left"]
@@ -587,6 +590,51 @@ def test_interrupt_removes_what_the_run_made(tmp_path, sig, code):
     assert p.returncode == code, (p.returncode, err[-2000:])
     assert "Traceback" not in err, err[-2000:]
     assert not out.exists() or not any(out.iterdir()), sorted(str(q) for q in out.rglob("*"))
+
+
+def _without_root_file_access() -> list[str]:
+    """A command prefix under which permissions apply (root reads every file otherwise)."""
+    if os.geteuid() != 0:
+        return []
+    if shutil.which("setpriv") is None:
+        pytest.skip("root without setpriv: file permissions cannot be made to apply")
+    return ["setpriv", "--bounding-set=-dac_override,-dac_read_search", "--inh-caps=-dac_override,-dac_read_search"]
+
+
+@need_assets
+@pytest.mark.parametrize("what", ["model", "video", "prompt_file", "run_dir", "cache_dir"])
+def test_unreadable_and_unwritable_paths(tmp_path, what):
+    """chmod 000 inputs and a read-only run dir or .cache/: the one line, exit 2, nothing left."""
+    prefix = _without_root_file_access()
+    out, locked = tmp_path / "run", tmp_path / "locked"
+    args = [f"model.path={SIMPLE}", "stage=render", *SMALL]
+    needle = {"model": "locked", "video": "cannot read it (permission denied)", "prompt_file": "permission denied",
+              "run_dir": "hydra.run.dir: cannot make or write this folder", "cache_dir": "EACCES"}[what]  # fmt: skip
+    if what == "model":
+        shutil.copy(SIMPLE, locked)
+        args[0] = f"model.path={locked}"
+    elif what == "video":
+        locked.write_bytes(b"\0" * 100)
+        args = [*REF[:2], "video=file", f"video.path={locked}", *SMALL, "stage=video"]
+    elif what == "prompt_file":
+        locked.write_text("a dog walking")
+        args.append(f"prompt_file={locked}")
+    elif what == "run_dir":
+        out = locked / "run"
+        locked.mkdir()
+    else:
+        (out / ".cache").mkdir(parents=True)
+        locked = out / ".cache"
+    locked.chmod(0o555 if locked.is_dir() else 0)
+    before = sorted(out.rglob("*")) if out.exists() else []
+    try:
+        env = dict(os.environ, PYTHONWARNINGS="ignore::DeprecationWarning", PYTHONDONTWRITEBYTECODE="1")
+        r = subprocess.run([*prefix, sys.executable, str(REPO / "infer.py"), *args, f"hydra.run.dir={out}"], cwd=REPO,
+                           env=env, capture_output=True, text=True, timeout=120)  # fmt: skip
+    finally:
+        locked.chmod(0o755 if locked.is_dir() else 0o644)
+    _one_line_error(r, needle)
+    assert (sorted(out.rglob("*")) if out.exists() else []) == before
 
 
 @need_assets

@@ -175,7 +175,7 @@ def test_tiny_wan_backend_end_to_end_reports_failure_cleanly(tmp_path):
     [
         (["model=wolf"], "Could not find 'model/wolf'"),
         (["video=tiny", "prompt="], "prompt: expected a text prompt"),
-        (["video=tiny", "prompt=a dog walking", "num_candidates=0"], "num_candidates: expected at least 1"),
+        (["video=tiny", "prompt=a dog walking", "num_candidates=0"], "num_candidates: expected an integer >= 1"),
         (["video=tiny", "prompt=a dog walking", "video.lora=[/no/lora.safetensors]"], "video.lora"),
         (["video=wan22_ti2v_5b", "prompt=a dog walking", "video.weights=/no/wan"], "video.weights"),
     ],
