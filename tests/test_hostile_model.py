@@ -806,7 +806,17 @@ def _worker_main() -> None:
     from animaspark.export import export_glb
     from animaspark.rig import load_rig
 
-    results = {}
+    # Controls: the audit hook does see an open of the sentinel, and the memory cap does refuse 5 GiB.
+    with open(os.path.join(sentinel_dir, "secret.bin"), "rb"):
+        pass
+    control: dict[str, Any] = {"opened_sentinel": list(opened)}
+    opened.clear()
+    try:
+        np.ones(5 << 30, dtype=np.uint8)
+        control["memory_capped"] = False
+    except MemoryError:
+        control["memory_capped"] = True
+    results: dict[str, Any] = {"__control__": control}
     for c in cases["cases"]:
         res: dict[str, Any] = {}
         signal.alarm(30)
@@ -860,6 +870,11 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     assert proc.returncode == 0, proc.stderr[-4000:]
     results = json.loads((root / "results.json").read_text())
     return {"root": root, "results": results, "listing": {c["name"]: c for c in listing}, "missing": missing}
+
+
+def test_the_worker_sees_sentinel_opens_and_caps_memory(corpus):
+    control = corpus["results"]["__control__"]
+    assert control["opened_sentinel"] and control["memory_capped"], control
 
 
 def test_corpus_is_large_and_seeded():

@@ -330,3 +330,25 @@ def test_too_many_rignet_joints_name_the_option(tmp_path):
     with pytest.raises(AnimaSparkError, match=r"render\.max_joints"):
         load_rig(txt, max_joints=10)
     assert load_rig(txt, max_joints=23).num_joints == 23
+
+
+def test_cli_animates_a_rignet_rig_end_to_end(fox_roundtrip, tmp_path):
+    """A documented RigNet input runs through every stage: animation.glb (validator-clean, the mesh and
+    skin of the rig, one animation of video.num_frames keys) and animation.bvh."""
+    from animaspark.export import gltf_validator_report, validator_errors
+
+    from .conftest import run_cli
+
+    _, _, txt, rig = fox_roundtrip
+    out = tmp_path / "run"
+    r = run_cli([f"model.path={txt}", "model.category=fox", "prompt=a fox walking", "video.num_frames=9",
+                 "export.preview=false", "progress=false", f"hydra.run.dir={out}"])  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    glb = out / "animation.glb"
+    report = gltf_validator_report(glb)
+    if report is not None:
+        assert not validator_errors(report), sorted(validator_errors(report))[:5]
+    back = load_rig(glb)
+    assert back.joint_names == rig.joint_names and len(back.primitives[0].positions) == len(rig.primitives[0].positions)
+    assert len(back.clips) == 1 and len(back.clips[0].channels[0].times) == 9
+    assert (out / "animation.bvh").read_text().startswith("HIERARCHY")
