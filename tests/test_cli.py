@@ -78,3 +78,36 @@ def test_slurm_launcher_config_composes():
     r = run_cli(["hydra/launcher=slurm", "--cfg", "hydra"])
     assert r.returncode == 0, r.stderr[-2000:]
     assert "SlurmLauncher" in r.stdout and "partition: gpu" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["foo=1"], "Could not override 'foo'"),
+        (["model=wolf"], "Could not find 'model/wolf'"),
+        (["prompt=un chien très rapide"], "prompt_file=PATH"),
+        (["prompt=a dog, running"], "a comma makes this a sweep"),
+    ],
+)
+def test_hydra_errors_are_one_line_exit_2(tmp_path, args, needle):
+    """Hydra's own errors go through infer.py's preflight: the one line and exit 2, not Hydra's exit 1."""
+    out = tmp_path / "run"
+    r = run_cli(["stage=render", *args, f"hydra.run.dir={out}"])
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: command line") and needle in lines[0], r.stderr
+    assert not out.exists()
+
+
+def test_quoted_unicode_prompt_and_prompt_file(tmp_path):
+    """The README's two ways to pass a prompt with commas and non-ASCII letters."""
+    text = "un chien qui court, vite: très vite"
+    r = run_cli(["model=rigged_simple", "stage=render", f'prompt="{text}"', f"hydra.run.dir={tmp_path / 'a'}"])
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "a" / "report.json").read_text())["prompt"] == text
+    (tmp_path / "p.txt").write_text(text + "\n", encoding="utf-8")
+    r = run_cli(
+        ["model=rigged_simple", "stage=render", f"prompt_file={tmp_path / 'p.txt'}", f"hydra.run.dir={tmp_path / 'b'}"]
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "b" / "report.json").read_text())["prompt"] == text
