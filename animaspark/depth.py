@@ -201,13 +201,13 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
     st = np.zeros(J, bool) if stretchy is None else stretchy.copy()
     w = np.zeros((T, J))
     planar: dict[int, str] = {}
+    has = valid.any(0) & (parents >= 0)
     drift = np.zeros(J)
     short = np.zeros(J)
-    for j in np.flatnonzero(parents >= 0):
-        r = ratio[valid[:, j], j]
-        if len(r):
-            drift[j] = float(np.percentile(np.maximum(r - 1.0, 0.0), 90))
-            short[j] = float(np.percentile(np.abs(r - ratio0[j]), 90))
+    if has.any():
+        rv = np.where(valid[:, has], ratio[:, has], np.nan)
+        drift[has] = np.nanpercentile(np.maximum(rv - 1.0, 0.0), 90, axis=0)
+        short[has] = np.nanpercentile(np.abs(rv - ratio0[has]), 90, axis=0)
     # only bones near full length in the base pose can show drift above it: their median is the
     # video's drift level, the least assumed for every bone (a video model drifts them all)
     seen = (parents >= 0) & (ratio0 > 0.95) & (length / alpha >= rule.min_px) & ~st
@@ -238,7 +238,7 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
     return AutoChoice(w, ratio, planar, st, drift, short, level)
 
 
-def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 16) -> np.ndarray:
+def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 8) -> np.ndarray:
     """(J,): how much each drawn bone's 3D length varies over the rig's own clips ((max - min) / mean):
     translation or scale channels, IK targets parented to the root, stretchy rigs. Cached on the rig
     (a property of the file, the same for every video of it)."""

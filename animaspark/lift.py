@@ -324,12 +324,15 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     local = planar.local.copy()
     rotated, translated = set(planar.rotated_nodes), set(planar.translated_nodes)
     scale = float(np.ptp(x0, axis=0).max()) or 1.0
-    for k in range(nn):
-        a = own[k]
-        if a < 0 or (kept[:, a].all() and (own[rig.node_parent[k]] < 0 or kept[:, own[rig.node_parent[k]]].all())):
-            continue
-        p = rig.node_parent[k]
-        m = world[:, k] if p < 0 else np.linalg.solve(world[:, p], world[:, k])
+    todo = [k for k in range(nn) if own[k] >= 0 and not (kept[:, own[k]].all() and (
+        own[rig.node_parent[k]] < 0 or kept[:, own[rig.node_parent[k]]].all()))]  # fmt: skip
+    with_p = [k for k in todo if rig.node_parent[k] >= 0]
+    new = {k: world[:, k] for k in todo if rig.node_parent[k] < 0}
+    if with_p:  # one batched solve: W_parent^-1 W_node for every node at once
+        sol = np.linalg.solve(world[:, rig.node_parent[with_p]], world[:, with_p])
+        new.update({k: sol[:, i] for i, k in enumerate(with_p)})
+    for k in todo:
+        m = new[k]
         local[:, k] = m
         local[:, k, 3] = (0.0, 0.0, 0.0, 1.0)
         if np.abs(m[:, :3, :3] - base_local[k, :3, :3]).max() > 1e-9:
