@@ -109,6 +109,21 @@ def bone_vectors(uv: np.ndarray, b0: np.ndarray, n: np.ndarray, length: np.ndarr
     return uv + z[..., None] * n, guess
 
 
+def overlap_hint(px: np.ndarray, covered: np.ndarray, parents: np.ndarray, radius_px: float) -> np.ndarray:
+    """(T, J) in {-1, 0, +1}: the sign of each bone's component towards the camera where the video shows
+    its depth order: the bone's two disks overlap (centres closer than two radii) and one end is
+    covered while the other is seen. The renderer draws far-to-near, so the covered end is the
+    farther: a covered child points away (-1), a covered parent means the child is nearer (+1).
+    px (T, J, 2) pixels, covered (T, J) bool (the tracker's `estimated`)."""
+    par = np.maximum(parents, 0)
+    near = np.linalg.norm(px - px[:, par], axis=-1) < 2.0 * radius_px
+    near &= (parents >= 0)[None]
+    hint = np.zeros(covered.shape)
+    hint[near & covered & ~covered[:, par]] = -1.0
+    hint[near & ~covered & covered[:, par]] = 1.0
+    return hint
+
+
 def chain(root: np.ndarray, bones: np.ndarray, parents: np.ndarray) -> np.ndarray:
     """(T, J, 3) joint positions: roots at `root` (T, J, 3, rows of roots used), others parent + bone."""
     out = np.array(root, dtype=np.float64, copy=True)

@@ -109,13 +109,15 @@ def node_angles(rig: Rig, joints: np.ndarray, phi: np.ndarray) -> np.ndarray:
 def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
          phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig | None = None,
          bone: np.ndarray | None = None, positions_px: np.ndarray | None = None,
-         valid: np.ndarray | None = None,
-         names: list[str] | None = None) -> LiftResult:  # fmt: skip
+         valid: np.ndarray | None = None, names: list[str] | None = None,
+         covered: np.ndarray | None = None, radius_px: float = 0.0) -> LiftResult:  # fmt: skip
     """See the module docstring. joints: (J,) rig joint indices of the drawn skeleton, parents (J,);
     bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets; positions_px
     (T, J, 2): the measured 2D joints in pixels (x right, y down; `measured_positions`), needed by
     modes depth and auto; valid (T, J): samples that were measured (auto's evidence); names: joint
-    names for the report."""
+    names for the report; covered (T, J): samples the tracker saw covered by another disk (its
+    `estimated`), with radius_px the disks' radius: where a bone's two disks overlap and one covers
+    the other, the covered end is the farther (the renderer draws far-to-near), a hint for the sign."""
     cfg = cfg or LiftConfig()
     if cfg.mode not in LIFT_MODES:
         raise AnimaSparkError("config", "lift.mode", f"expected one of {', '.join(LIFT_MODES)}, got {cfg.mode!r}")
@@ -125,7 +127,8 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
         return res
     if positions_px is None:
         raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
-    return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names)
+    return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names,
+                       covered, radius_px)  # fmt: skip
 
 
 def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
@@ -237,7 +240,8 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
 
 def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
-                valid: np.ndarray | None, names: list[str] | None) -> LiftResult:  # fmt: skip
+                valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
+                radius_px: float = 0.0) -> LiftResult:  # fmt: skip
     T, J = phi.shape
     names = names or [str(j) for j in range(J)]
     n_axis = np.cross(camera.right, camera.up)
@@ -257,10 +261,16 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     valid = known if valid is None else (valid & valid[:, par] & known)
     sig = dp.track_noise_px(px, cfg.noise_px)  # J: position noise, pixels
     noise = np.sqrt(sig**2 + sig[par] ** 2) / np.maximum(length / camera.alpha, 1e-9)  # J: of the length
-    bd, guess = dp.bone_vectors(uv, b0, n_axis, length, noise=noise * length)
+    hint = None
+    if covered is not None and radius_px > 0:
+        hint = dp.overlap_hint(px, covered, parents, radius_px)
+        info_hints = int((hint != 0).sum())
+    bd, guess = dp.bone_vectors(uv, b0, n_axis, length, hint=hint, noise=noise * length)
     planar_pos = rig.joint_positions(rig.world(planar.local))[:, joints]
     bp = planar_pos - planar_pos[:, par]
     info: dict = {"mode": cfg.mode}
+    if hint is not None:
+        info["depth_order_hints"] = info_hints
     if cfg.mode == "depth":
         w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
         stretchy = np.zeros(J, bool)
@@ -378,7 +388,8 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
         for m in modes:
             t0 = time.perf_counter()
             res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),
-                       kin.bone, positions_px=pos, valid=tr.visibility)  # fmt: skip
+                       kin.bone, positions_px=pos, valid=tr.visibility, covered=tr.estimated,
+                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]))  # fmt: skip
             out[f"lift_{m}_s"] = time.perf_counter() - t0
             out[f"recovery_{m}"] = rec(rig.joint_positions(rig.world(res.local))[:, ctx.joints][:, keep])
             if m == "auto":

@@ -607,7 +607,8 @@ def extract_motion(frames: np.ndarray, meta: dict, rig, base_local: np.ndarray, 
             if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
                 pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated, rc.kinematics.sigma)
             res = lift(rig, base_local, camera, joints, parents, kin.phi, kin.root_px, rc.lift, kin.bone,
-                       positions_px=pos, valid=tracks.visibility, names=names)  # fmt: skip
+                       positions_px=pos, valid=tracks.visibility, names=names, covered=tracks.estimated,
+                       radius_px=radius)  # fmt: skip
         report["lift"] = res.info
         if res.info.get("drift_fallback"):
             log.info("lift: %d bones held planar (length drift of the order of their foreshortening): %s",

@@ -131,6 +131,29 @@ def test_leaving_the_plane_from_rest_is_a_guess_and_auto_stays_planar():
     assert res.info["sign_guess_share"] > 0
 
 
+@pytest.mark.parametrize("tilt1", [1.2, -1.2])
+def test_disk_drawn_in_front_gives_the_sign(tilt1):
+    """A bone leaving the plane from rest cannot be signed by continuity; where its two disks come to
+    overlap, the one the video draws in front (the renderer draws far-to-near) is the nearer end."""
+    rig, idx, par, cam, base, gt, px, j, c, n = _swing_case(0.0, tilt1, T=13)
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px[0], par, KinematicsConfig(sigma=0, min_bone_px=0.5))
+    radius = 0.6 * np.linalg.norm(px[-1, c] - px[-1, j])  # the disks overlap over the last frames
+    overlap = np.linalg.norm(px[:, c] - px[:, j], axis=-1) < 2 * radius
+    _, z = cam.project(gt)  # depth along the view axis: larger is farther
+    covered = np.zeros(px.shape[:2], bool)
+    far = np.where(z[:, c] > z[:, j], c, j)
+    covered[np.flatnonzero(overlap), far[overlap]] = True
+    assert overlap[-1] and not overlap[0]
+    for mode in ("depth", "auto"):
+        res = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode=mode), kin.bone, positions_px=px,
+                   covered=covered, radius_px=radius)  # fmt: skip
+        rec = rig.joint_positions(rig.world(res.local))[:, idx]
+        L = np.linalg.norm(gt[0, c] - gt[0, j])
+        tilt = np.arcsin(np.clip((rec[:, c] - rec[:, j]) @ n / L, -1, 1))
+        assert abs(tilt[-1] - tilt1) < np.radians(1.0), (mode, np.degrees(tilt))
+        assert res.info["depth_order_hints"] == overlap.sum()
+
+
 @pytest.mark.parametrize("name", ["fox_quaternius.glb", "cesium_man.glb"])
 @pytest.mark.parametrize("view", ["side", "front", "top"])
 def test_in_plane_turn_is_untouched_by_auto(name, view):
