@@ -5,12 +5,17 @@ Shape legend (J joints, C circles)
     seeds       J 2   expected pixel positions (projected joints), or None
     positions   J 2   detected disk centres in pixels (x right, y down), NaN where not found
 
-Steps: (1) Hough circles on a chroma image (joints are saturated; bones and the faded mesh are not);
-(2) each circle's median colour; (3) a one-to-one assignment (Hungarian) of circles to joints on
-colour distance plus distance to the seed; (4) joints without a circle are searched for by colour
-around their seed; (5) every centre is refined to sub-pixel precision from the colour mask: the
-weighted centroid when the disk is whole, a fixed-radius circle fit on its free boundary when
-another disk covers part of it.
+Steps: (0) with seeds, the joint colours as this video shows them: an affine colour map (RGB ->
+RGB, trimmed least squares) from the known colours to the frame's colours at the seeds, which
+absorbs colour drift, codec shifts and the desaturation of blur (a generated frame 0 is the
+conditioning image seen through the model); (1) Hough circles on a chroma image (joints are
+saturated; bones and the faded mesh are not); (2) each circle's median colour; (3) a one-to-one
+assignment (Hungarian) of circles to joints on colour distance plus distance to the seed; (4)
+joints without a circle are searched for by colour around their seed: first the blob of the
+nearest joint colour (pixels classified against every joint colour and the frame's own colours away
+from the disks, as the tracker does, so no fixed tolerance decides), then the plain colour search;
+(5) every centre is refined to sub-pixel precision from the colour mask: the weighted centroid when
+the disk is whole, a fixed-radius circle fit on its free boundary when another disk covers part of it.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ class Detection:
     color_error: np.ndarray
     method: list[str]
     extra_disks: int
+    colors: np.ndarray | None = None  # (J, 3) the joint colours as this frame shows them (step 0)
 
     @property
     def missing(self) -> list[int]:
@@ -45,6 +51,68 @@ def color_tolerance(colors: np.ndarray) -> float:
     d = np.linalg.norm(colors[:, None] - colors[None], axis=-1)
     np.fill_diagonal(d, np.inf)
     return float(np.clip(0.5 * d.min(), 0.06, 0.15))
+
+
+def calibrate_colors(image: np.ndarray, colors: np.ndarray, seeds: np.ndarray, radius: float,
+                     background: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The joint colours (J, 3) as `image` shows them, and the affine map A (4, 3) with
+    [c, 1] @ A = observed. Fitted by trimmed least squares to the median colour of each seed's inner
+    disk (covered or moved disks are the outliers the trimming drops) and to the background; the
+    identity when too few seeds agree."""
+    H, W = image.shape[:2]
+    bg = np.ones(3) if background is None else np.asarray(background, dtype=np.float64)
+    rr = max(1, int(0.5 * radius))
+    src, obs = [], []
+    for c, (x, y) in zip(colors, seeds):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        xi, yi = int(round(x)), int(round(y))
+        patch = image[max(0, yi - rr) : min(H, yi + rr + 1), max(0, xi - rr) : min(W, xi + rr + 1)].reshape(-1, 3)
+        if len(patch):
+            src.append(c)
+            obs.append(np.median(patch, axis=0) / 255.0)
+    if len(src) < 6:
+        return colors.astype(np.float64).copy(), _IDENT.copy()
+    # the background: the frame's border pixels (what the conditioning image has there)
+    border = np.concatenate([image[0], image[-1], image[:, 0], image[:, -1]]).astype(np.float64) / 255.0
+    X = np.vstack([np.asarray(src, np.float64), np.repeat(bg[None], 3, 0)])
+    Y = np.vstack([np.asarray(obs), np.repeat(np.median(border, axis=0)[None], 3, 0)])
+    A = fit_color_map(X, Y)
+    # the frame shows the known colours (a clean render): keep them exactly, a fitted map would only
+    # add its own error to the colours of the joints frame 0 does not show
+    before = float(np.median(np.linalg.norm(X - Y, axis=1)))
+    after = float(np.median(np.linalg.norm(apply_color_map(X, A) - Y, axis=1)))
+    if before < 0.03 or after > 0.8 * before:
+        return colors.astype(np.float64).copy(), _IDENT.copy()
+    return apply_color_map(colors, A), A
+
+
+_IDENT = np.vstack([np.eye(3), np.zeros((1, 3))])
+
+
+def fit_color_map(src: np.ndarray, obs: np.ndarray, min_samples: int = 6) -> np.ndarray:
+    """Affine colour map A (4, 3) with [src, 1] @ A ~ obs (both (n, 3) RGB in [0, 1]): trimmed least
+    squares (samples far off the fit, covered or moved disks, dropped), ridge towards the identity
+    (a few samples of similar colours must not invent a map). The identity below min_samples."""
+    if len(src) < min_samples:
+        return _IDENT.copy()
+    X = np.c_[src, np.ones(len(src))]
+    w = np.ones(len(X), dtype=bool)
+    A = _IDENT.copy()
+    for _ in range(4):
+        XtX = X[w].T @ X[w] + 0.05 * np.eye(4)
+        A = np.linalg.solve(XtX, X[w].T @ obs[w] + 0.05 * _IDENT)
+        res = np.linalg.norm(X @ A - obs, axis=1)
+        w_new = res <= max(2.5 * float(np.median(res[w])), 0.04)
+        if w_new.sum() < min_samples or np.array_equal(w_new, w):
+            break
+        w = w_new
+    return A if np.all(np.isfinite(A)) else _IDENT.copy()
+
+
+def apply_color_map(colors: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """(n, 3) colours through the affine map A (4, 3), clipped to [0, 1]."""
+    return np.clip(np.c_[colors, np.ones(len(colors))] @ A, 0.0, 1.0)
 
 
 def hough_circles(image: np.ndarray, radius: float) -> np.ndarray:
@@ -215,13 +283,20 @@ def detect_joints(
     seeds: np.ndarray | None = None,
     seed_weight: float = 0.5,
     max_seed_distance: float | None = None,
+    calibrate: bool = True,
+    background: np.ndarray | None = None,
 ) -> Detection:
     """Detect each joint's disk in `image` (H W 3 uint8 RGB).
 
     seed_weight: cost added per `radius * 10` pixels of distance to the seed (colour decides first).
-    max_seed_distance: reject matches farther than this from the seed (default: a quarter of the frame)."""
+    max_seed_distance: reject matches farther than this from the seed (default: a quarter of the frame).
+    calibrate: with seeds, match against the colours the frame shows (step 0) rather than the known ones.
+    background: the conditioning image's background colour (RGB in [0, 1]; default white)."""
     H, W = image.shape[:2]
     J = len(colors)
+    known = np.asarray(colors, dtype=np.float64)
+    if seeds is not None and calibrate:
+        colors, _ = calibrate_colors(image, known, seeds, radius, background)
     tol = color_tolerance(colors)
     circles = hough_circles(image, radius)
     max_seed = max_seed_distance if max_seed_distance is not None else 0.25 * max(H, W)
@@ -249,7 +324,10 @@ def detect_joints(
                 if ref is not None:
                     pos[j], err[j], method[j] = ref[0], cd, "hough"
                     used[c] = True
-    # Colour search around the seed for joints Hough missed (partly covered disks are not circles).
+    # Colour search around the seed for joints Hough missed (partly covered disks are not circles,
+    # blurred and re-encoded ones often are not found as circles either).
+    if seeds is not None and any(m == "none" for m in method):
+        _label_search(image, colors, radius, seeds, pos, err, method, max_seed)
     if seeds is not None:
         for j in range(J):
             if method[j] != "none" or not np.all(np.isfinite(seeds[j])):
@@ -271,4 +349,46 @@ def detect_joints(
             if px.max() - px.min() > 90:
                 extra += 1
     found = np.isfinite(pos[:, 0])
-    return Detection(pos, found, err, method, extra)
+    return Detection(pos, found, err, method, extra, colors)
+
+
+def _label_search(image: np.ndarray, colors: np.ndarray, radius: float, seeds: np.ndarray, pos: np.ndarray,
+                  err: np.ndarray, method: list[str], max_seed: float) -> None:  # fmt: skip
+    """Step 4a (in place): for each joint not yet found, the disk-sized blob of pixels whose nearest
+    colour (among every joint's and the frame's own away from the disks) is its colour, nearest its
+    seed; the centre refined on the rim when enough of it shows (else the blob's centroid)."""
+    import cv2
+
+    from .track import _interior, _label_lut, _labels, background_palette
+
+    H, W = image.shape[:2]
+    known = np.where(np.isfinite(pos), pos, seeds)
+    lut, tols = _label_lut(colors, background_palette(image, known, radius), 0.45)
+    disk = np.pi * radius * radius
+    R = int(np.ceil(min(max_seed, 4.0 * radius + 6.0)))
+    for j in np.flatnonzero([m == "none" for m in method]):
+        if not np.all(np.isfinite(seeds[j])):
+            continue
+        cx, cy = int(round(seeds[j, 0])), int(round(seeds[j, 1]))
+        x0, x1, y0, y1 = max(0, cx - R), min(W, cx + R + 1), max(0, cy - R), min(H, cy + R + 1)
+        if x0 >= x1 - 2 or y0 >= y1 - 2:
+            continue
+        lab = _interior(_labels(lut, image[y0:y1, x0:x1]))
+        m = (lab == j + 1).astype(np.uint8)
+        n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n < 2:
+            continue
+        areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+        ctr = cents[1:] + np.array([x0, y0])
+        d = np.linalg.norm(ctr - seeds[j], axis=1)
+        ok = (areas >= 0.2 * disk) & (areas <= 3.0 * disk)
+        if not ok.any():
+            continue
+        k = int(np.argmin(np.where(ok, d - 0.02 * areas, np.inf)))
+        c = ctr[k]
+        ref = refine_center(image, colors, j, c, radius, float(tols[j]), from_blob=False)
+        if ref is not None and ref[1] >= 0.5 and np.linalg.norm(ref[0] - c) < radius:
+            c = ref[0]
+        pos[j], method[j] = c, "label"
+        xi, yi = np.clip(np.round(c).astype(int), 0, [W - 1, H - 1])
+        err[j] = float(np.linalg.norm(image[yi, xi] / 255.0 - colors[j]))

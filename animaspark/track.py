@@ -8,9 +8,13 @@ Shape legend (T frames, N joints)
     confidence  T N      float in [0, 1]
 
 Trackers (`tracker.name`):
-- color: each joint by its unique colour with a constant-velocity prior; a joint whose colour is not
-  found where it can be is marked lost (never re-assigned to another disk); sub-pixel centres from
-  the colour mask (rim fit when another disk covers part of it). The CPU default.
+- color: each joint by its unique colour with a constant-velocity prior and the chain's prediction (a
+  fast limb is looked for where its bone's angular velocity puts it); the joint colours
+  re-estimated as the video's colours drift; a joint whose colour is not found where it can be is
+  marked lost (never re-assigned to another disk); a hidden joint is carried by its own chain (a
+  disk of its kin covering it, else rigidly with its parent's bone), never by a disk of another
+  limb, and is flagged `estimated` (not visible) for the 2D solve; sub-pixel centres from the colour mask (rim fit when another disk covers part
+  of it). The CPU default.
 - lk: OpenCV pyramidal Lucas-Kanade with a forward-backward check, the generic baseline.
 - cotracker3: the official CoTracker3 predictor (weights on the user's machine), queries (t=0, x, y).
 """
@@ -24,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import find_objects
 
-from .detect import refine_center
+from .detect import apply_color_map, calibrate_colors, fit_color_map, refine_center
 from .errors import AnimaSparkError
 
 
@@ -37,6 +41,9 @@ class TrackerConfig:
     min_rim: float = 0.35  # color: share of the rim a fit needs to see, else a partly covered disk is hidden
     max_jump: float = 4.0  # color: a move larger than this many radii beyond the prediction is refused
     max_color_distance: float = 0.35  # color: pixels farther than this from every joint colour are no joint's
+    recolor_every: int = 4  # color: frames between checks of the video's colour drift (0: never)
+    recolor_min: float = 0.02  # color: re-classify when the joint colours drifted by more than this (RGB)
+    skeleton_prior: bool = True  # color: search where its chain puts a joint its own motion did not find
     lk_window: int = 21
     lk_levels: int = 3
     lk_fb_max: float = 1.0  # lk: forward-backward error (px) above which a point is not visible
@@ -170,8 +177,15 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     N = len(colors)
     pos = queries.astype(np.float64).copy()
     seen0 = np.isfinite(pos[:, 0]) if seen0 is None else (np.asarray(seen0, bool) & np.isfinite(pos[:, 0]))
-    ref = sample_colors(frames[0], np.where(seen0[:, None], pos, np.nan), radius, colors)
-    lut, tol = _label_lut(ref, background_palette(frames[0], pos, radius), cfg.max_color_distance)
+    seen_pos = np.where(seen0[:, None], pos, np.nan)
+    cal, _ = calibrate_colors(frames[0], colors, seen_pos, radius)  # the colours frame 0 shows
+    ref = sample_colors(frames[0], seen_pos, radius, cal)
+    ref0, palette0 = ref.copy(), background_palette(frames[0], pos, radius)
+    lut, tol = _label_lut(ref, palette0, cfg.max_color_distance)
+    border0 = _border_color(frames[0])
+    recolored = 0
+    chain = parents is not None and cfg.skeleton_prior
+    pos2 = pos.copy()  # positions two frames back (the chain's angular velocity)
     tracks = np.full((T, N, 2), np.nan)
     vis = np.zeros((T, N), dtype=bool)
     conf = np.zeros((T, N))
@@ -180,7 +194,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     lost = np.where(seen0, 0, np.where(np.isfinite(pos[:, 0]), 1, 10**6))
     occ = -np.ones(N, dtype=np.int64)  # the seen joint whose disk covers a hidden one
     occ_off = np.zeros((N, 2))
-    near = _kin_or_colocated(parents, queries, radius, N)
+    near = _kin(parents, N) & _colocated(queries, radius)
     order = _topological(parents) if parents is not None else list(range(N))
     area0 = np.full(N, np.pi * radius * radius)  # recalibrated on frame 0 below
     R0 = int(np.ceil(cfg.search_radius * radius))
@@ -188,10 +202,22 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     ids = np.arange(1, N + 1)[:, None, None]
     for t in tqdm(range(T), desc="track (color)", disable=not progress, leave=False):
         frame = frames[t]
+        if t > 0 and cfg.recolor_every > 0 and t % cfg.recolor_every == 0:
+            # the video's colours drift (generated video does): re-estimate them from the disks
+            # seen whole in the last frame and the background, re-classify when they moved
+            whole_prev = vis[t - 1] & (conf[t - 1] >= 0.5)
+            A = _drift_map(frames[t - 1], tracks[t - 1], whole_prev, ref0, border0, radius)
+            new = apply_color_map(ref0, A)
+            if np.median(np.linalg.norm(new - ref, axis=1)) > cfg.recolor_min:
+                ref = new
+                lut, tol = _label_lut(ref, apply_color_map(palette0, A), cfg.max_color_distance)
+                recolored += 1
         labels = _labels(lut, frame)
         core = _interior(labels)
         counts = np.bincount(core.ravel(), minlength=N + 1)[1:]
         pred = pos + vel
+        skel = _chain_predict(pos, pos2, pred, vis[t - 1] if t > 0 else None, vis[t - 2] if t > 1 else None,
+                              parents, order) if chain and t > 1 else None  # fmt: skip
         ok = np.isfinite(pred[:, 0])
         cx = np.clip(np.round(np.nan_to_num(pred[:, 0])).astype(int), 0, W - 1)
         cy = np.clip(np.round(np.nan_to_num(pred[:, 1])).astype(int), 0, H - 1)
@@ -235,9 +261,10 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
         if t == 0:
             # the disk area this video shows (blur and codecs change it): calibrated on the disks
             # seen whole in frame 0, one factor for all (a covered disk must not set its own)
-            whole = seen0 & (area > 0.5 * area0)
-            if whole.any():
-                area0[:] = float(np.median(area[whole]))
+            # (blur and a drifted palette shrink the pixels classified as a disk's own to a fraction)
+            whole = seen0 & (area > 0.15 * area0) & ~several
+            if whole.sum() >= min(3, int(seen0.sum())) and whole.any():
+                area0[:] = float(np.percentile(area[whole], 75))
         share = area / area0
         prev = pos.copy()
         boxes = None  # per-label bounding boxes of the frame, computed when a joint must be re-found
@@ -264,6 +291,17 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                     f = False
             if f and t > 0 and math.hypot(*(c - pred[j])) > cfg.max_jump * radius + 2.0 * math.hypot(*vel[j]):
                 f = False  # refuse a jump: a lost joint, not another disk
+            if not f and skel is not None and np.isfinite(skel[j, 0]) and math.hypot(*(skel[j] - pred[j])) > radius:
+                # not near its own extrapolation: look where its chain puts it (a fast limb)
+                c3 = _window_blob(core, j, skel[j], R0, W, H, cfg.min_area * area0[j])
+                if c3 is not None:
+                    c, share[j], f = c3[0], c3[1] / area0[j], True
+                    if share[j] < cfg.partial_area:
+                        ref_c = refine_center(frame, ref, j, c, radius, tol[j], from_blob=False)
+                        if ref_c is not None and ref_c[1] >= cfg.min_rim:
+                            c = ref_c[0]
+                        else:
+                            f = False
             if not f and counts[j] >= 0.5 * cfg.min_area * area0[j]:
                 # not where it was predicted, but its colour is in the frame: find that disk (the
                 # colours are unique, so this is the joint, not another one): fast motion, a cut
@@ -295,9 +333,9 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                 vis[t, j] = True
                 conf[t, j] = float(np.clip(share[j], 0.0, 1.0))
             elif np.isfinite(pos[j, 0]):
-                # Hidden under another disk? Then it moves with that disk if the two belong together
-                # (kin, or drawn at the same place in the base image): a disk of another limb passing
-                # over it is not where it will stay.
+                # Hidden under another disk? Then it moves with that disk only if the two belong
+                # together: kin drawn at the same place in the base image (a bone along the view
+                # axis). A disk of another limb (the near-side arm over the far one) is not its motion.
                 if occ[j] < 0 or not found[occ[j]]:
                     dd = np.linalg.norm(cen - pred[j], axis=1)
                     dd[~(found & near[j])] = np.inf
@@ -315,8 +353,13 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                     vel[j] = 0.0
                     est[t, j], conf[t, j] = True, 0.25
                 elif p >= 0 and (vis[t, p] or est[t, p]) and np.isfinite(prev[p, 0]):
-                    # otherwise it moves with its parent (a hidden limb end follows the limb)
-                    pos[j] = prev[j] + (pos[p] - prev[p])
+                    # otherwise it moves rigidly with its parent's bone (a hidden limb end follows
+                    # the limb: its local angle held)
+                    g = parents[p]
+                    rot = 0.0
+                    if g >= 0 and vis[t, g] and vis[t, p] and np.isfinite(prev[g, 0]):
+                        rot = _angle(pos[p] - pos[g]) - _angle(prev[p] - prev[g])
+                    pos[j] = pos[p] + _rotate(prev[j] - prev[p], rot)
                     vel[j] = 0.0
                     est[t, j], conf[t, j] = True, 0.1
                 else:
@@ -326,8 +369,10 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             else:
                 lost[j] += 1
             tracks[t, j] = pos[j]
+        pos2 = prev
     info = {"tolerance_median": float(np.median(tol)), "partial_refined": partial_refined, "reacquired": reacquired,
-            "disk_area_px": float(area0[0]) if N else 0.0}  # fmt: skip
+            "disk_area_px": float(area0[0]) if N else 0.0, "recolored": recolored,
+            "chain_prior": bool(chain)}  # fmt: skip
     return Tracks(tracks, vis, conf, "color", info, est)
 
 
@@ -341,17 +386,81 @@ def _topological(parents: np.ndarray) -> list[int]:
     return [int(j) for j in np.argsort(depth, kind="stable")]
 
 
-def _kin_or_colocated(parents: np.ndarray | None, base: np.ndarray, radius: float, N: int) -> np.ndarray:
-    """(N, N) bool: joints within two steps in the skeleton, or drawn within a radius of each other."""
+def _kin(parents: np.ndarray | None, N: int) -> np.ndarray:
+    """(N, N) bool: a joint and its ancestors and descendants within two steps (its own chain).
+    Siblings and joints merely drawn at the same place (the far-side limb behind the near one) are
+    not kin: a hidden joint must never take another limb's motion."""
     if parents is None:
-        return np.ones((N, N), dtype=bool)
-    A = np.eye(N, dtype=bool)
+        return np.eye(N, dtype=bool)
+    up = np.zeros((N, N), dtype=bool)  # up[j, a]: a is the parent or grandparent of j
     for j, p in enumerate(parents):
         if p >= 0:
-            A[j, p] = A[p, j] = True
-    A2 = (A.astype(int) @ A.astype(int)) > 0
+            up[j, p] = True
+            if parents[p] >= 0:
+                up[j, parents[p]] = True
+    return np.eye(N, dtype=bool) | up | up.T
+
+
+def _colocated(base: np.ndarray, radius: float) -> np.ndarray:
+    """(N, N) bool: drawn within a radius of each other in frame 0 (a bone along the view axis)."""
     d = np.linalg.norm(base[:, None] - base[None], axis=-1)
-    return A2 | (np.nan_to_num(d, nan=np.inf) < radius)
+    return np.nan_to_num(d, nan=np.inf) < radius
+
+
+def _border_color(frame: np.ndarray) -> np.ndarray:
+    border = np.concatenate([frame[0], frame[-1], frame[:, 0], frame[:, -1]]).astype(np.float64) / 255.0
+    return np.median(border, axis=0)
+
+
+def _drift_map(frame: np.ndarray, pos: np.ndarray, whole: np.ndarray, ref0: np.ndarray, border0: np.ndarray,
+               radius: float) -> np.ndarray:  # fmt: skip
+    """The affine colour map (4, 3) from frame 0's colours to `frame`'s: the disks seen whole there
+    (N, 2 positions, `whole` mask) and the background border."""
+    sel = np.flatnonzero(whole & np.isfinite(pos[:, 0]))
+    if len(sel) < 6:
+        return fit_color_map(np.zeros((0, 3)), np.zeros((0, 3)))
+    obs = sample_colors(frame, pos[sel], radius, ref0[sel])
+    src = np.vstack([ref0[sel], np.repeat(border0[None], 3, 0)])
+    dst = np.vstack([obs, np.repeat(_border_color(frame)[None], 3, 0)])
+    return fit_color_map(src, dst)
+
+
+def _angle(v: np.ndarray) -> float:
+    return math.atan2(v[1], v[0])
+
+
+def _rotate(v: np.ndarray, a: float) -> np.ndarray:
+    c, s_ = math.cos(a), math.sin(a)
+    return np.array([c * v[0] - s_ * v[1], s_ * v[0] + c * v[1]])
+
+
+def _chain_predict(pos: np.ndarray, pos2: np.ndarray, pred: np.ndarray, vis1: np.ndarray, vis2: np.ndarray,
+                   parents: np.ndarray, order: list[int]) -> np.ndarray:  # fmt: skip
+    """(N, 2) where each joint's chain puts it next: its parent's prediction plus its bone turned on
+    by the bone's last angular velocity (a fast limb swings along an arc; a straight-line
+    extrapolation of its end cuts inside it). NaN where the bone was not seen in both last frames."""
+    out = np.full_like(pred, np.nan)
+    for j in order:
+        p = parents[j]
+        if p < 0:
+            out[j] = pred[j]
+            continue
+        base = out[p] if np.isfinite(out[p, 0]) else pred[p]
+        if not (vis1[j] and vis1[p] and vis2[j] and vis2[p]) or not np.all(np.isfinite(base)):
+            continue
+        b1, b2 = pos[j] - pos[p], pos2[j] - pos2[p]
+        w = math.atan2(b2[0] * b1[1] - b2[1] * b1[0], b2[0] * b1[0] + b2[1] * b1[1])
+        out[j] = base + _rotate(b1, w)
+    return out
+
+
+def _window_blob(core: np.ndarray, j: int, centre: np.ndarray, R: int, W: int, H: int, min_area: float):
+    """(centroid, area) of joint j's interior blob nearest `centre` in a window of half size R, or None."""
+    cx, cy = int(round(centre[0])), int(round(centre[1]))
+    x0, x1, y0, y1 = max(0, cx - R), min(W, cx + R + 1), max(0, cy - R), min(H, cy + R + 1)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return _nearest_blob(core[y0:y1, x0:x1] == j + 1, x0, y0, centre, min_area)
 
 
 def _nearest_blob(mask: np.ndarray, x0: int, y0: int, near: np.ndarray, min_area: float):

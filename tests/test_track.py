@@ -1,5 +1,6 @@
-"""Tracking: frame-0 detection, the colour tracker on clean and degraded reference videos, occlusion
-(lost, not jumping to another disk), LK as the baseline, CoTracker3's loading path."""
+"""Tracking: frame-0 detection, the colour tracker on clean and degraded reference videos (blur 2 and
+colour drift included), occlusion (lost, not jumping to another disk; a far-side limb hidden behind
+the near one never takes its motion), LK as the baseline, CoTracker3's loading path."""
 
 from __future__ import annotations
 
@@ -75,6 +76,120 @@ def test_color_tracker_survives_h264_and_blur(fox_walk):
     _, tr = _run(bad, colors, base, parents, radius)
     err, recall = _errors(tr, seq)
     assert np.median(err) < 0.5 and np.percentile(err, 95) < 2.0 and recall > 0.9
+
+
+HARSH = "h264:36+blur:2+color:10"  # the benchmark's harsh rung: what generated video looks like
+
+
+def test_frame0_detection_under_blur2_and_color_drift(fox_walk):
+    """Blur 2 after crf 36, colours drifted: frame 0 still finds every disk it shows, to a pixel
+    (the uncalibrated detection found 8 of 37 on the fox gallop)."""
+    frames, seq, colors, base, parents, radius = fox_walk
+    for spec in ("blur:2", "h264:36+blur:2", HARSH):
+        bad = degrade.apply(frames[:2], spec)
+        det = detect_joints(bad[0], colors, radius, seeds=base)
+        vis = seq.visible[0] >= 0.9
+        assert det.found[vis].mean() >= 0.97, spec
+        err = np.linalg.norm(det.positions - seq.joints_px[0], axis=1)[vis & det.found]
+        assert np.median(err) < 0.6 and err.max() < 2.0, spec
+        assert det.colors is not None and det.colors.shape == colors.shape
+
+
+def test_color_drift_is_followed(fox_walk):
+    """Colours drifting over the clip are re-estimated: the joints stay found to the end."""
+    frames, seq, colors, base, parents, radius = fox_walk
+    bad = degrade.apply(frames, HARSH)
+    det = detect_joints(bad[0], colors, radius, seeds=base)
+    q = np.where(det.found[:, None], det.positions, base)
+    tr = run_tracker(bad, colors, q, radius, TrackerConfig(), seen0=det.found, parents=parents)
+    fixed = run_tracker(bad, colors, q, radius, TrackerConfig(recolor_every=0), seen0=det.found, parents=parents)
+    assert tr.info["recolored"] > 0 and fixed.info["recolored"] == 0
+    err, recall = _errors(tr, seq)
+    _, recall_fixed = _errors(fixed, seq)
+    assert recall > 0.85 and recall >= recall_fixed
+    assert np.median(err) < 1.0 and np.percentile(err, 95) < 3.0
+    late = slice(len(frames) * 2 // 3, None)  # where the drift is largest
+    gt_vis = seq.visible[late] >= 0.9
+    assert (tr.visibility[late] & gt_vis).sum() / gt_vis.sum() > 0.8
+
+
+def test_hidden_far_side_limb_does_not_copy_the_near_one():
+    """The waving-arm failure, on a shipped rig: the cactus punches from the side; its far-side hand
+    is hidden behind the near one all clip long. Its track must not follow the disk that covers it
+    (the near, punching hand): in its own limb's frame it moves no more than the ground truth moves
+    it. The old tracker moved the far hand's joints 144 px on average where the ground truth moves
+    them 64 px (it copied the punch)."""
+    from animaspark.conditioning import VISIBLE_FRACTION
+
+    path = asset("cactus_meshopt.glb")
+    rig = load_rig(path)
+    rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view="side"), render=RenderConfig(),
+                   video=VideoConfig(clip="Punch", num_frames=49), tracker=TrackerConfig(),
+                   kinematics=_kin(), lift=_lift(), export=_export(), progress=False)  # fmt: skip
+    cond, meta = prepare_conditioning(rc, rig)
+    video = render_reference(rig, cond.renderer, rc.video, progress=False)
+    cond.renderer.close()
+    seq = video.sequence
+    colors = np.array([j["color"] for j in meta["joints"]])
+    base = np.array([j["pixel"] for j in meta["joints"]])
+    parents = np.array([j["parent"] for j in meta["joints"]])
+    radius = meta["style"]["joint_radius_px"]
+    names = [j["name"] for j in meta["joints"]]
+    hidden = np.flatnonzero((seq.visible < 0.5).all(axis=0))  # not even half of the disk shows, all clip long
+    far = [j for j in hidden if names[j].endswith(".L") and meta["joints"][j]["hidden_by_joint"]]
+    assert far, "the clip no longer hides a far-side joint: pick another"
+    _, tr = _run(video.frames, colors, base, parents, radius)
+    seen = (seq.visible >= VISIBLE_FRACTION).mean(axis=0) >= 0.8
+    for j in far:
+        # motion in its own limb's frame: relative to its nearest ancestor seen most of the clip
+        a = parents[j]
+        while parents[a] >= 0 and not seen[a]:
+            a = parents[a]
+
+        def moved(x, j=j, a=a):
+            rel = x[:, j] - x[:, a]
+            return np.linalg.norm(rel - rel[0], axis=-1).mean()
+
+        assert moved(tr.tracks) <= 1.25 * moved(seq.joints_px) + radius, (names[j], moved(tr.tracks))
+        assert not tr.visibility[1:, j].any()  # never seen: never placed on another disk as if it were its own
+    # and through the whole pipeline, with the skeleton solve: the far hand's bones turn no more than
+    # the ground truth turns them
+    from animaspark.kinematics import KinematicsConfig
+    from animaspark.pipeline import extract_motion
+    from animaspark.video import clip_times
+
+    rc.kinematics = KinematicsConfig(solver="skeleton")
+    ex = extract_motion(video.frames, meta, rig, cond.base_local, cond.camera, rc)
+    joints = np.array([j["rig_joint"] for j in meta["joints"]])
+    clip = rig.find_clip("Punch")
+    gt3 = rig.joint_positions(rig.world(rig.clip_local(clip, clip_times(clip.duration, clip.start, 49, 16.0, True))))
+    rec3 = rig.joint_positions(rig.world(ex.lift.local))
+    for j in far:
+        p = parents[j]
+
+        def bone_change(x, j=j, p=p):
+            b = x[:, joints[j]] - x[:, joints[p]]
+            return np.linalg.norm(b - b[0], axis=-1).mean()
+
+        assert bone_change(rec3) <= 1.25 * bone_change(gt3) + 1e-3, names[j]
+
+
+def _kin():
+    from animaspark.kinematics import KinematicsConfig
+
+    return KinematicsConfig()
+
+
+def _lift():
+    from animaspark.lift import LiftConfig
+
+    return LiftConfig()
+
+
+def _export():
+    from animaspark.config import ExportConfig
+
+    return ExportConfig()
 
 
 def test_lost_not_jumping_to_another_disk(fox_walk):
