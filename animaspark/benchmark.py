@@ -355,9 +355,22 @@ def case_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+MIN_ORACLE = 0.1  # clips whose clean planar oracle recovers less than this are not scored (see scored_rows)
+
+
+def scored_rows(rows: list[dict]) -> tuple[list[dict], list[str]]:
+    """The rows of clips a view-axis lift can recover at all (clean planar oracle >= MIN_ORACLE: the
+    clip's motion is mostly along the view axis or too small), and the names of those left out."""
+    oracle = {r["case"]: r["oracle"] for r in rows if r["rung"] == "none"}
+    out = sorted(c for c, o in oracle.items() if not o >= MIN_ORACLE)
+    return [r for r in rows if r["case"] not in out], out
+
+
 def summary_table(rows: list[dict]) -> str:
     """Per rung x tracker: mean recovery, mean planar oracle, their ratio, mean / median / worst gap,
-    the worst clip's ratio to its clean oracle, clips worse than standing still, frame-0 misses."""
+    the worst clip's ratio to its clean oracle, clips worse than standing still, frame-0 misses
+    (over scored_rows)."""
+    rows, _ = scored_rows(rows)
     clean_oracle = {r["case"]: r["oracle"] for r in rows if r["rung"] == "none"}
     lines = ["| rung | tracker | clips | mean recovery | mean oracle | ratio | mean gap | median gap | worst gap | "
              "worst clip (ratio) | clips < 0.70x | clips < 0 | frame-0 found < 0.9 |", "|" + "---|" * 13]  # fmt: skip

@@ -109,6 +109,10 @@ def main() -> None:
     for tr in trackers:
         text += [f"## Recovery per clip and rung, tracker {tr}", "", bm.pivot_table(rows, tr), ""]
     text += ["## Every case", "", bm.case_table(rows), ""]
+    _, unscored = bm.scored_rows(rows)
+    if unscored:
+        text += [f"Not in the summary (clean planar oracle < {bm.MIN_ORACLE}: nothing a view-axis lift can recover): "
+                 + ", ".join(unscored), ""]  # fmt: skip
     if notes or failed:
         text += ["## Not run", ""] + [f"- {n}" for n in notes + failed] + [""]
     text.append(f"total {time.perf_counter() - t0:.0f} s")
