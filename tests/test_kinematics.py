@@ -1,5 +1,7 @@
 """2D kinematics: analytic angles in, known rotations out (atan2 sign, local = world - parent,
-Procrustes over several children, leaves, unwrapping, smoothing, lost tracks, root translation)."""
+Procrustes over several children, leaves, unwrapping, smoothing, lost tracks, root translation) for
+the direct solver; round trips on real assets' clips for the direct and skeleton solvers (the
+skeleton solve's analytic tests are in test_solve2d.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +11,9 @@ import pytest
 from animaspark.errors import AnimaSparkError
 from animaspark.kinematics import KinematicsConfig, fill_tracks, rotation_matrices_2d, solve_kinematics
 
-NOSMOOTH = KinematicsConfig(sigma=0.0, min_bone_px=1.0)
+from .conftest import asset
+
+NOSMOOTH = KinematicsConfig(solver="direct", sigma=0.0, min_bone_px=1.0)
 
 
 def rot_px(v: np.ndarray, ang: float) -> np.ndarray:
@@ -100,8 +104,8 @@ def test_unwrap_through_pi_and_smoothing():
     assert np.allclose(kin.phi[:, 0], a, atol=1e-9)
     rng = np.random.default_rng(0)
     noisy = tr + rng.normal(0, 0.5, tr.shape)
-    k0 = solve_kinematics(noisy, np.ones((T, 3), bool), base, par, KinematicsConfig(sigma=0.0))
-    k2 = solve_kinematics(noisy, np.ones((T, 3), bool), base, par, KinematicsConfig(sigma=2.0))
+    k0 = solve_kinematics(noisy, np.ones((T, 3), bool), base, par, KinematicsConfig(solver="direct", sigma=0.0))
+    k2 = solve_kinematics(noisy, np.ones((T, 3), bool), base, par, KinematicsConfig(solver="direct", sigma=2.0))
     assert np.abs(k2.phi[5:-5, 0] - a[5:-5]).mean() < 0.6 * np.abs(k0.phi[5:-5, 0] - a[5:-5]).mean()
 
 
@@ -139,4 +143,87 @@ def test_bad_config():
     with pytest.raises(AnimaSparkError, match="kinematics.solver"):
         solve_kinematics(tr, np.ones((3, 3), bool), base, par, KinematicsConfig(solver="magic"))
     with pytest.raises(AnimaSparkError, match="kinematics.sigma"):
-        solve_kinematics(tr, np.ones((3, 3), bool), base, par, KinematicsConfig(sigma=-1))
+        solve_kinematics(tr, np.ones((3, 3), bool), base, par, KinematicsConfig(solver="direct", sigma=-1))
+
+
+# ------------------------------------------------------------------ round trips on real assets' clips
+def _reference(name: str, clip: str, view: str, frames: int = 25):
+    from animaspark.config import CameraConfig, ExportConfig, ModelConfig, RenderConfig
+    from animaspark.lift import LiftConfig
+    from animaspark.pipeline import RunConfig, prepare_conditioning
+    from animaspark.rig import load_rig
+    from animaspark.track import TrackerConfig
+    from animaspark.video import VideoConfig, clip_times, render_reference
+
+    path = asset(name)
+    rig = load_rig(path)
+    rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view=view), render=RenderConfig(),
+                   video=VideoConfig(backend="reference", clip=clip, num_frames=frames, fps=16.0),
+                   tracker=TrackerConfig(), kinematics=KinematicsConfig(), lift=LiftConfig(), export=ExportConfig(),
+                   progress=False)  # fmt: skip
+    cond, meta = prepare_conditioning(rc, rig)
+    video = render_reference(rig, cond.renderer, rc.video, progress=False)
+    cond.renderer.close()
+    c = rig.find_clip(clip)
+    joints = cond.skeleton.joints
+    gt = rig.joint_positions(rig.world(rig.clip_local(c, clip_times(c.duration, c.start, frames, 16.0, True))))
+    return rig, rc, cond, meta, video, gt[:, joints]
+
+
+def _recovery(ref, solver: str, tracks=None) -> tuple[float, float, object]:
+    from animaspark.evaluate import score_round_trip
+    from animaspark.pipeline import extract_motion
+
+    rig, rc, cond, meta, video, gt = ref
+    rc.kinematics = KinematicsConfig(solver=solver)
+    ex = extract_motion(video.frames, meta, rig, cond.base_local, cond.camera, rc, tracks=tracks)
+    joints = cond.skeleton.joints
+    rest = rig.joint_positions(rig.world(rig.rest_local))[joints]
+    rec = rig.joint_positions(rig.world(ex.lift.local))[:, joints]
+    s = score_round_trip(rec, gt, cond.skeleton.parents, cond.camera, float(np.linalg.norm(np.ptp(rest, axis=0))))
+    return s.recovery3d, s.oracle_recovery3d, ex
+
+
+@pytest.fixture(scope="module")
+def fox_gallop():
+    return _reference("fox_quaternius.glb", "Gallop", "side")
+
+
+@pytest.mark.parametrize("tracker", ["gt", "color"])
+def test_skeleton_solve_round_trip_fox_gallop(fox_gallop, tracker):
+    """The skeleton solve against the direct one on a fast clip: with perfect tracks (gt: the projected
+    joints) and with the colour tracker; both near the planar oracle, the skeleton not worse."""
+    from animaspark.track import Tracks
+
+    seq = fox_gallop[4].sequence
+    tracks = None
+    if tracker == "gt":
+        vis = np.ones(seq.visible.shape, bool)
+        tracks = Tracks(seq.joints_px, vis, vis.astype(float), "gt")
+    rd, oracle, _ = _recovery(fox_gallop, "direct", tracks)
+    rs, _, ex = _recovery(fox_gallop, "skeleton", tracks)
+    assert rs >= 0.9 * oracle and rs >= rd - 0.01, (rs, rd, oracle)
+    kin = ex.kin
+    assert kin.positions_px.shape == seq.joints_px.shape and kin.info["solver"] == "skeleton"
+    # the solved 2D skeleton sits on the disks: a pixel or two where seen
+    seen = ex.tracks.visibility
+    assert np.median(np.linalg.norm(kin.positions_px - seq.joints_px, axis=-1)[seen]) < 2.0
+    assert np.nanmedian(kin.residual_px) < 1.5
+
+
+def test_hidden_far_side_joints_do_not_move_more_than_the_truth():
+    """Cesium Man from the side: the far leg is hidden in frame 0 (under the near one); the joints the
+    colour tracker never sees are carried by their chain: their image motion relative to their parent
+    stays within what the ground truth does (not the near limb's motion copied)."""
+    ref = _reference("cesium_man.glb", "animation_0", "side", frames=33)
+    _, _, ex = _recovery(ref, "skeleton")
+    seq = ref[4].sequence
+    par = ref[2].skeleton.parents
+    pos = ex.kin.positions_px
+    hidden = [j for j in range(len(par)) if par[j] >= 0 and not ex.tracks.visibility[:, j].any()]
+    assert hidden, "the clip must have a joint that stays hidden"
+    for j in hidden:
+        rel = pos[:, j] - pos[:, par[j]]
+        rel_gt = seq.joints_px[:, j] - seq.joints_px[:, par[j]]
+        moved = np.linalg.norm(rel - rel[0], axis=-1).max()
+        assert moved <= np.linalg.norm(rel_gt - rel_gt[0], axis=-1).max() + 1.0, j

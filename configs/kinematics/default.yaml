@@ -1,7 +1,20 @@
-# 2D forward kinematics (paper §3.3): atan2 bone angles, local = world - parent, Gaussian smoothing.
-sigma: 0.5             # smoothing along time, frames (0: none); 1.0 costs 0.04 recovery on fast clips (roundtrip.py)
-solver: procrustes     # procrustes: one angle fitted over all child bones | longest: one child (ablation)
-min_bone_px: 3.0       # bones shorter than this in the base image carry no angle
-fill: interpolate      # lost tracks: interpolate | hold
+# 2D kinematics (paper §3.3). skeleton: the drawn skeleton's 2D forward kinematics fitted to every disk
+# at once (robust loss, temporal prior on local angles; animaspark/solve2d.py) | direct: atan2 bone
+# angles read off each joint's own tracks, Procrustes over several children (procrustes: same) |
+# longest: one child (ablation). Wide round trip (scripts/roundtrip.py, 26 clips of wide/, colour
+# tracker): mean recovery 0.50 -> 0.73 clean, 0.49 -> 0.72 at h264:30+blur:1 (direct -> skeleton).
+solver: skeleton
+sigma: 0.5             # direct/longest: smoothing along time, frames (0: none)
+min_bone_px: 3.0       # direct: bones shorter than this in the base image carry no angle; skeleton: least lever arm
+fill: interpolate      # direct: lost tracks: interpolate | hold
 translate_root: true
-estimated_weight: 0.25    # positions the tracker estimated under an occluding disk
+estimated_weight: 0.25    # direct: positions the tracker estimated under an occluding disk
+# skeleton: weights per pixel of lever arm (solve2d.py docstring); tuned on wide/ (26 clips, 3 rungs)
+robust: huber          # huber | cauchy | l2
+robust_px: 2.0         # residual where the robust loss starts to discount a disk (px)
+smooth: 0.1            # angular acceleration (0.5 cost 0.05 recovery on attacks and kicks)
+velocity: 0.05         # angular velocity: holds a joint through gaps
+local: 0.002           # local angle towards the base pose: a joint seen nowhere keeps its pose
+rigid: 0.3             # sibling bones of one joint turning apart
+hidden_weight: 0.0     # positions the tracker estimated but did not see (0: the chain carries them)
+iterations: 5          # Gauss-Newton steps at most
