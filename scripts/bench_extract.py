@@ -37,8 +37,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=81)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--tracker", default="color")
+    ap.add_argument("--solver", default="skeleton", help="kinematics.solver (configs/kinematics/default.yaml: skeleton)")
     args = ap.parse_args()
-    print(f"{args.frames} frames at 832x480, tracker={args.tracker}, median of {args.repeats}\n")
+    print(f"{args.frames} frames at 832x480, tracker={args.tracker}, solver={args.solver}, median of {args.repeats}\n")
     print(
         "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s |"
     )
@@ -49,7 +50,7 @@ def main() -> None:
         rig = load_rig(path)
         rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view=view), render=RenderConfig(joints=which),
                        video=VideoConfig(clip=clip, num_frames=args.frames), tracker=TrackerConfig(name=args.tracker),
-                       kinematics=KinematicsConfig(), lift=LiftConfig(), export=ExportConfig(), progress=False)  # fmt: skip
+                       kinematics=KinematicsConfig(solver=args.solver), lift=LiftConfig(), export=ExportConfig(), progress=False)  # fmt: skip
         cond, meta = prepare_conditioning(rc, rig)
         video = render_reference(rig, cond.renderer, rc.video, progress=False)
         cond.renderer.close()
