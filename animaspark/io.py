@@ -149,7 +149,8 @@ def write_video(path: str | Path, frames: np.ndarray | list[np.ndarray], fps: fl
 
 @dataclass
 class VideoInfo:
-    """What the container says: fps, frame size (width, height), frame count (None if unknown)."""
+    """What the container says: fps, frame size (width, height), frame count (None if unknown; else
+    as the container states it, or its duration times fps: an estimate, not a promise)."""
 
     fps: float
     width: int
@@ -176,8 +177,11 @@ def open_video(path: str | Path, field: str | None = "video.path") -> Iterator[t
     try:
         fps = float(meta.get("fps") or 0.0)
         w, h = (int(v) for v in meta.get("size") or (0, 0))
-        n = meta.get("nframes")
-        n = int(n) if isinstance(n, (int, float)) and np.isfinite(n) and n > 0 else None
+        n = meta.get("nframes")  # ffmpeg gives inf unless it counts; the container's duration says as much
+        if not (isinstance(n, (int, float)) and np.isfinite(n) and n > 0):
+            d = meta.get("duration")
+            n = d * fps if isinstance(d, (int, float)) and np.isfinite(d) and d > 0 and np.isfinite(fps) else None
+        n = int(round(n)) if n is not None else None
         if not (np.isfinite(fps) and fps > 0):
             raise AnimaSparkError(path, field, f"expected a video with a positive frame rate, got {fps}")
         if w <= 0 or h <= 0 or w * h * 3 > MAX_SOURCE_FRAME_BYTES:
