@@ -86,6 +86,28 @@ class RenderConfig:
 
 T = typing.TypeVar("T")
 
+# Ranges of the later stages' fields (their dataclasses live in their own modules): values that cannot
+# be right are refused where the config is read, like the fields above. Keyed by the config path.
+_U = 1e6
+STAGE_RANGES: dict[str, dict] = {k: rng(**v)["range"] for k, v in {
+    "tracker.search_radius": {"gt": 0, "le": 1000}, "tracker.min_area": {"ge": 0, "le": 1},
+    "tracker.partial_area": {"ge": 0, "le": 1}, "tracker.min_rim": {"ge": 0, "le": 1},
+    "tracker.max_jump": {"gt": 0, "le": _U}, "tracker.max_color_distance": {"gt": 0, "le": 2},
+    "tracker.recolor_every": {"ge": 0, "le": _U}, "tracker.recolor_min": {"ge": 0, "le": 1},
+    "tracker.lk_window": {"ge": 3, "le": 501}, "tracker.lk_levels": {"ge": 0, "le": 16},
+    "tracker.lk_fb_max": {"gt": 0, "le": _U},
+    "kinematics.sigma": {"ge": 0, "le": 1000}, "kinematics.min_bone_px": {"ge": 0, "le": _U},
+    "kinematics.estimated_weight": {"ge": 0, "le": 1}, "kinematics.robust_px": {"gt": 0, "le": _U},
+    "kinematics.smooth": {"ge": 0, "le": _U}, "kinematics.velocity": {"ge": 0, "le": _U},
+    "kinematics.local": {"ge": 0, "le": _U}, "kinematics.rigid": {"ge": 0, "le": _U},
+    "kinematics.hidden_weight": {"ge": 0, "le": 1}, "kinematics.iterations": {"ge": 0, "le": 10000},
+    "lift.rig_stretch": {"ge": 0, "le": 1}, "lift.min_px": {"ge": 0, "le": _U}, "lift.k_noise": {"ge": 0, "le": 1000},
+    "lift.stretch": {"ge": 0, "le": 1}, "lift.drift_share": {"ge": 0, "le": 1}, "lift.noise_px": {"ge": 0, "le": _U},
+    "quality.min_frame0_found": {"ge": 0, "le": 1}, "quality.min_visible": {"ge": 0, "le": 1},
+    "quality.min_bone_stability": {"ge": 0, "le": 1}, "quality.min_in_silhouette": {"ge": 0, "le": 1},
+    "quality.max_extra_disks": {"ge": 0, "le": _U}, "quality.min_motion_px": {"ge": 0, "le": _U},
+}.items()}  # fmt: skip
+
 
 def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str) -> T:
     """Build dataclass `cls` from a dict, refusing unknown keys, values of the wrong type and values
@@ -111,7 +133,8 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, prefix: str) -> T:
                 raise AnimaSparkError("config", where, f"expected a mapping, got {val!r}")
             kwargs[f.name] = from_dict(hint, val, where)
         else:
-            kwargs[f.name] = check_range(_coerce(val, hint, where), f.metadata.get("range"), where)
+            r = f.metadata.get("range") or STAGE_RANGES.get(where)
+            kwargs[f.name] = check_range(_coerce(val, hint, where), r, where)
     return cls(**kwargs)
 
 

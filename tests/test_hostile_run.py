@@ -92,6 +92,12 @@ BAD_VALUES = [
     ("camera.projection", "fisheye", "camera.projection"), ("camera.motion_room", "-0.2", "camera.motion_room"),
     ("export.sheet_frames", "0", "export.sheet_frames"), ("export.bvh", "maybe", "export.bvh"),
     ("export.keep_clips", "no", "export.keep_clips"),
+    ("tracker.lk_window", "1", "tracker.lk_window"), ("tracker.search_radius", "0", "tracker.search_radius"),
+    ("tracker.max_color_distance", "-0.3", "tracker.max_color_distance"),
+    ("kinematics.sigma", "-1", "kinematics.sigma: expected a number >= 0"),
+    ("kinematics.iterations", "2.5", "kinematics.iterations"), ("kinematics.hidden_weight", "nan", "kinematics"),
+    ("lift.stretch", "-0.5", "lift.stretch"), ("quality.min_visible", "2", "quality.min_visible"),
+    ("quality.max_extra_disks", "-1", "quality.max_extra_disks"),
 ]  # fmt: skip
 # the same for the video group, which depends on the backend
 BAD_VIDEO = {
