@@ -4,7 +4,8 @@ asked for, as JSON.
 
     .venv-blender/bin/python tests/blender_probe.py JOBS_JSON
 
-JOBS_JSON: a file with [{"path": file, "frames": [Blender frame numbers, floats: subframes allowed], "out": json}]
+JOBS_JSON: a file with [{"path": file, "frames": [Blender frame numbers, floats: subframes allowed], "out": json,
+"options": {keyword arguments of import_scene.gltf, e.g. "bone_heuristic": "TEMPERANCE"}}]
 (one Blender process for all, each file into a fresh empty scene). Each out: {"bones": {name: [[x, y, z], ...]},
 "fps": scene fps, "frame_range": [start, end], "armatures": [...]}, positions converted back to glTF's axes
 (Blender is Z-up: glTF (x, y, z) is Blender (x, -z, y)) so the caller compares them with its own FK as is.
@@ -16,12 +17,12 @@ import sys
 import bpy
 
 
-def probe(path: str, frames: list, out_json: str) -> None:
+def probe(path: str, frames: list, out_json: str, options: dict) -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     if path.lower().endswith(".bvh"):
         bpy.ops.import_anim.bvh(filepath=path)
     else:
-        bpy.ops.import_scene.gltf(filepath=path)
+        bpy.ops.import_scene.gltf(filepath=path, **options)
     scene = bpy.context.scene
     arms = [o for o in scene.objects if o.type == "ARMATURE"]
     bones: dict = {}
@@ -41,7 +42,7 @@ if __name__ == "__main__":
     with open(sys.argv[1]) as fh:
         for job in json.load(fh):
             try:
-                probe(job["path"], job["frames"], job["out"])
+                probe(job["path"], job["frames"], job["out"], job.get("options", {}))
             except Exception as e:  # e.g. an extension this Blender cannot import: the caller decides
                 with open(job["out"], "w") as out:
                     json.dump({"error": f"{type(e).__name__}: {e}".strip()}, out)

@@ -63,11 +63,13 @@ def probed(runs, tmp_path_factory) -> dict[tuple[str, str], dict]:
     jobs, keys = [], []
     for name, run in runs.items():
         times = _key_times(run / "animation.glb")
-        jobs.append({"path": str(run / "animation.glb"), "frames": [24.0 * t for t in times],
-                     "out": str(d / f"{name}_glb.json")})  # fmt: skip
+        for heuristic in HEURISTICS:
+            jobs.append({"path": str(run / "animation.glb"), "frames": [24.0 * t for t in times],
+                         "out": str(d / f"{name}_glb_{heuristic}.json"), "options": {"bone_heuristic": heuristic}})  # fmt: skip
+            keys.append((name, f"glb_{heuristic}"))
         jobs.append({"path": str(run / "animation.bvh"), "frames": [1.0 + k for k in range(len(times))],
                      "out": str(d / f"{name}_bvh.json")})  # fmt: skip
-        keys += [(name, "glb"), (name, "bvh")]
+        keys.append((name, "bvh"))
     (d / "jobs.json").write_text(json.dumps(jobs))
     r = subprocess.run([str(BLENDER_PY), str(PROBE), str(d / "jobs.json")], capture_output=True, text=True,
                        timeout=900)  # fmt: skip
@@ -87,16 +89,24 @@ def _fk(glb: Path) -> tuple[object, np.ndarray]:
     return rig, rig.joint_positions(worlds)
 
 
+# Blender's glTF importer turns each bone to point at a child (its "Bone Dir" option, bone_heuristic): TEMPERANCE
+# and FORTUNE keep the file's joint frames; the default, BLENDER, re-expresses every pose in the turned bones,
+# which costs float32 accuracy down long chains (measured: 1.1e-5 of the skeleton size at the tip of the fox's
+# 12-deep tail under a sway, against 3e-7 with TEMPERANCE). The target, 1e-5, is held with the file's frames;
+# the default import within 5e-5.
+HEURISTICS = {"TEMPERANCE": 1e-5, "BLENDER": 5e-5}
+
 # Blender 4.5's glTF importer has no EXT_meshopt_compression, which the exported GLB keeps from its input (the
 # cactus); strict: the day Blender imports it, this test says so.
 MESHOPT = pytest.mark.xfail(reason="Blender 4.5 cannot import EXT_meshopt_compression", strict=True)
 GLB_MODELS = [pytest.param(m, marks=MESHOPT) if m == "cactus" else m for m in MODELS]
 
 
+@pytest.mark.parametrize("heuristic", list(HEURISTICS))
 @pytest.mark.parametrize("model", GLB_MODELS)
-def test_blender_glb_bones_follow_the_project_fk(model, runs, probed):
+def test_blender_glb_bones_follow_the_project_fk(model, heuristic, runs, probed):
     rig, pos = _fk(runs[model] / "animation.glb")
-    got = probed[(model, "glb")]
+    got = probed[(model, f"glb_{heuristic}")]
     if "error" in got and "EXT_meshopt_compression" in got["error"]:
         pytest.xfail(got["error"])
     assert "error" not in got, got["error"]
@@ -109,10 +119,9 @@ def test_blender_glb_bones_follow_the_project_fk(model, runs, probed):
         heads = np.asarray(b[rig.joint_names[j]])
         assert heads.shape == pos[:, j].shape
         worst = max(worst, float(np.abs(heads - pos[:, j]).max()))
-    print(
-        f"{model} GLB: {len(matched)} bones x {len(pos)} frames, worst head error {worst / size:.1e} of the skeleton size"
-    )
-    assert worst <= 1e-5 * size, f"{model}: worst head error {worst / size:.2e} of the skeleton size"
+    print(f"{model} GLB ({heuristic}): {len(matched)} bones x {len(pos)} frames, worst head error "
+          f"{worst / size:.1e} of the skeleton size")  # fmt: skip
+    assert worst <= HEURISTICS[heuristic] * size, f"{model}: worst head error {worst / size:.2e} of the skeleton size"
     assert np.ptp(pos, axis=0).max() > 1e-3 * size  # the animation moves: the check is not on a still pose
 
 

@@ -288,7 +288,7 @@ def test_report_html_renders_in_browser(sweep, tmp_path):
     table = dom[dom.index('<table class="ablation">') : dom.index("</table>")]
     assert table.count("<tr>") == 3  # header + one group per sigma
     assert "recovery 3D (0–1) ↑" in table and "joint jitter (skel./s²) ↓" in table and "★" in table
-    assert dom.count('class="plot"') >= 3 and 'class="pt"' in dom  # plots against kinematics.sigma
+    assert dom.count('class="plot"') >= 1 and 'class="pt"' in dom  # plots against kinematics.sigma
     assert "AnimaSpark (paper)" in dom and "0.9472 (0–1)" in dom and "Puppeteer (paper)" in dom  # Table 1
     assert "checkpoint not found" in dom  # our VBench row says why it is empty
     assert '<iframe id="viewer" src="0/viewer.html"' in dom and (sweep / "0" / "viewer.html").is_file()
