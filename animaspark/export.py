@@ -367,8 +367,9 @@ def _drop_broken_textures(doc: Any, js: dict[str, Any], out_path: Path) -> None:
 
 def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
     """Optional references the run never follows (a camera, a mesh or skin of a node outside the scene,
-    a skeleton root, a texture sampler, scene roots) that point nowhere are removed, so the output is
-    valid glTF whatever the input held; the count is warned."""
+    a skeleton root, a texture sampler, scene roots) that point nowhere, and a skin's skeleton that is no
+    common root of its joints, are removed, so the output is valid glTF whatever the input held; the
+    count is warned."""
     n = {k: len(js.get(k, [])) for k in ("nodes", "meshes", "skins", "cameras", "samplers", "images", "scenes")}
     dropped = 0
 
@@ -384,8 +385,21 @@ def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
         if "skin" in node and "mesh" not in node:
             del node["skin"]
             dropped += 1
+    parent: dict[int, int] = {c: i for i, nd in enumerate(js.get("nodes", [])) for c in nd.get("children", [])}
+
+    def ancestors(j: int) -> set[int]:
+        out = set()
+        while j not in out and j >= 0:
+            out.add(j)
+            j = parent.get(j, -1)
+        return out
+
     for sk in js.get("skins", []):
         check(sk, "skeleton", "nodes")
+        # skeleton must be a common root of the skin's joints (the Khronos rule); nothing here uses it
+        if "skeleton" in sk and not all(sk["skeleton"] in ancestors(j) for j in sk["joints"]):
+            del sk["skeleton"]
+            dropped += 1
     for tex in js.get("textures", []):
         check(tex, "sampler", "samplers")
         check(tex, "source", "images")
@@ -397,7 +411,42 @@ def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
     check(js, "scene", "scenes")
     if dropped:
         warn(out_path, "nodes", f"dropped {dropped} references to nothing (cameras, meshes, skins, samplers, "
-                                "scene roots) from the output")  # fmt: skip
+                                "scene roots) or skeletons that are no common root of their joints")  # fmt: skip
+
+
+def _sanitize(doc: Any, js: dict[str, Any]) -> None:
+    """What the input may hold slightly off and the loader read leniently is written in range: material
+    factors clamped to 0..1 (as the run drew them), node rotations normalised (as the loader used them),
+    accessor bounds that do not match the data recomputed where glTF requires or the file gives them
+    (POSITION, animation key times). Runs on the input's indices, before pruning."""
+    for mat in js.get("materials", []):
+        pbr = mat.get("pbrMetallicRoughness", {})
+        for obj, key in ((pbr, "baseColorFactor"), (pbr, "metallicFactor"), (pbr, "roughnessFactor"),
+                         (mat, "emissiveFactor")):  # fmt: skip
+            if key in obj:
+                obj[key] = np.clip(obj[key], 0.0, 1.0).tolist()
+    for node in js.get("nodes", []):
+        if "rotation" in node:
+            q = np.asarray(node["rotation"], dtype=np.float64)
+            if abs(np.linalg.norm(q) - 1.0) > 1e-6:
+                node["rotation"] = (q / np.linalg.norm(q)).tolist()
+    need = {p["attributes"]["POSITION"] for m in js.get("meshes", []) for p in m.get("primitives", [])
+            if "POSITION" in p.get("attributes", {})}  # fmt: skip
+    need |= {s["input"] for a in js.get("animations", []) for s in a.get("samplers", [])}
+    for i, acc in enumerate(js.get("accessors", [])):
+        wanted = i in need or "min" in acc or "max" in acc
+        if not wanted or ("bufferView" not in acc and "sparse" not in acc):
+            continue  # Draco accessors have no data of their own
+        # bounds are in the stored component type (raw integers for quantized data)
+        data = doc.read_accessor(i, f"accessors[{i}]", raw=True).reshape(acc["count"], -1)
+        if not len(data):
+            continue
+        for key, actual in (("min", data.min(0)), ("max", data.max(0))):
+            given = acc.get(key)
+            # compared as the validator does (float32 for floats); a file's exact bounds are kept as written
+            if given is None or len(given) != len(actual) or np.any(np.asarray(given, np.float64).astype(
+                    actual.dtype if actual.dtype.kind == "f" else np.float64) != actual):  # fmt: skip
+                acc[key] = actual.tolist()
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
@@ -500,6 +549,7 @@ def export_glb(
     if keep_clips:
         js["animations"] = old_anims
     _strip_unknown_extensions(js, out_path)
+    _sanitize(doc, js)
     repaired = _take_overrides(doc, js)
     _drop_broken_textures(doc, js, out_path)
     _drop_dangling(js, out_path)
@@ -547,6 +597,8 @@ def export_glb(
 
     data = bytes(binary.data)
     js["buffers"][0] = {"byteLength": len(data)}
+    for key in [k for k, v in js.items() if v == [] or v == {}]:  # glTF forbids empty lists and objects
+        del js[key]
     write_glb(out_path, js, data)
     return {
         "path": str(out_path), "animation": name, "frames": T, "fps": fps, "channels": len(chans),

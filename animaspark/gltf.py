@@ -89,7 +89,8 @@ _MESHOPT_VIEW = ("obj", {"buffer": _U, "byteOffset": _U, "byteLength": _U, "byte
                          "filter": ("enum", ("NONE", "OCTAHEDRAL", "QUATERNION", "EXPONENTIAL"))},
                  ("buffer", "byteLength", "byteStride", "count", "mode"))  # fmt: skip
 _SCHEMA = ("obj", {
-    "asset": ("obj", {"version": ("str",)}, ("version",)),
+    "asset": ("obj", {"version": ("str",), "generator": ("str",), "copyright": ("str",), "minVersion": ("str",)},
+              ("version",)),
     "scene": _U,
     "scenes": ("list", ("obj", {"nodes": _IDX_LIST}, ()), 0),
     "extensionsRequired": ("list", ("str",), 0),
@@ -127,8 +128,12 @@ _SCHEMA = ("obj", {
     "images": ("list", ("obj", {"uri": ("str",), "bufferView": _U, "mimeType": ("str",)}, ()), 0),
     "textures": ("list", ("obj", {"source": _U, "sampler": _U}, ()), 0),
     "materials": ("list", ("obj", {
-        "pbrMetallicRoughness": ("obj", {"baseColorFactor": ("nums", 4), "baseColorTexture": _TEXINFO}, ()),
+        "pbrMetallicRoughness": ("obj", {"baseColorFactor": ("nums", 4), "baseColorTexture": _TEXINFO,
+                                         "metallicFactor": ("num",), "roughnessFactor": ("num",),
+                                         "metallicRoughnessTexture": _TEXINFO}, ()),
         "normalTexture": _TEXINFO, "occlusionTexture": _TEXINFO, "emissiveTexture": _TEXINFO,
+        "emissiveFactor": ("nums", 3), "alphaMode": ("enum", ("OPAQUE", "MASK", "BLEND")), "alphaCutoff": ("num",),
+        "doubleSided": ("bool",),
     }, ()), 0),
     "animations": ("list", ("obj", {
         "channels": ("list", ("obj", {"sampler": _U, "target": ("obj", {"node": _U, "path": ("str",)}, ("path",))},
@@ -136,6 +141,9 @@ _SCHEMA = ("obj", {
         "samplers": ("list", ("obj", {"input": _U, "output": _U, "interpolation": ("str",)}, ("input", "output")), 0),
     }, ()), 0),
 }, ("asset",))  # fmt: skip
+for _spec in _SCHEMA[1].values():  # every top-level object may have a name; it must be a string
+    if _spec[0] == "list" and _spec[1][0] == "obj":
+        _spec[1][1]["name"] = ("str",)
 _MAX_INT = 1 << 53  # larger integers are not exact in the JSON numbers of other readers
 
 
@@ -189,6 +197,11 @@ def _check(path: Path, v: Any, spec: tuple, where: str) -> Any:
             raise bad(f"a list of {spec[1] or 'some'} numbers")
         if not all(_finite_number(x) for x in v):
             raise AnimaSparkError(path, where, "expected finite numbers, found NaN or inf")
+    elif kind == "num":
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise bad("a number")
+        if not _finite_number(v):
+            raise AnimaSparkError(path, where, "expected a finite number, found NaN or inf")
     elif kind == "str":
         if not isinstance(v, str):
             raise bad("a string")
@@ -421,11 +434,11 @@ class GltfDocument:
         return data + bytes(view_length - len(data)) if len(data) < view_length else data
 
     # ---------------------------------------------------------------- accessors
-    def read_accessor(self, index: int, where: str = "accessor") -> np.ndarray:
+    def read_accessor(self, index: int, where: str = "accessor", raw: bool = False) -> np.ndarray:
         """Accessor as a numpy array of shape (count, n_components) or (count,) for SCALAR.
 
-        Normalised integer data is converted to float in [0, 1] or [-1, 1] (KHR_mesh_quantization);
-        unnormalised integers keep their integer dtype. Sparse accessors are applied."""
+        Normalised integer data is converted to float in [0, 1] or [-1, 1] (KHR_mesh_quantization)
+        unless `raw`; unnormalised integers keep their integer dtype. Sparse accessors are applied."""
         acc = self.item("accessors", index, where)
         here = f"accessors[{index}]"
         dtype = np.dtype(COMPONENT_DTYPES[acc["componentType"]]).newbyteorder("<")
@@ -467,7 +480,7 @@ class GltfDocument:
         sparse = acc.get("sparse")
         if sparse:
             arr = self._apply_sparse(index, arr, sparse, dtype, ncomp)
-        if acc.get("normalized"):
+        if acc.get("normalized") and not raw:
             arr = _dequantize(arr)
         return arr[:, 0] if atype == "SCALAR" else arr
 

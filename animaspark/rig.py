@@ -624,6 +624,17 @@ def _load_primitives(doc, nodes, names, skins, in_scene) -> list[Primitive]:
             if dec is not None:
                 idx = dec["indices"]
             elif "indices" in p:
+                iacc = doc.item("accessors", p["indices"], f"{where}.indices")
+                if (
+                    iacc["componentType"] not in (5121, 5123, 5125)
+                    or iacc["type"] != "SCALAR"
+                    or iacc.get("normalized")
+                ):
+                    raise doc.err(
+                        f"{where}.indices",
+                        "expected unsigned integer SCALAR indices, got "
+                        f"{iacc['type']} of componentType {iacc['componentType']}",
+                    )
                 idx = doc.read_accessor(p["indices"], f"{where}.indices").astype(np.int64)
             else:
                 idx = np.arange(len(pos))
@@ -679,10 +690,22 @@ def _skin_attributes(doc, where: str, p: dict, attr, pos: np.ndarray, skin: Skin
         j, w = attr(f"JOINTS_{k}"), attr(f"WEIGHTS_{k}")
         if j is None or w is None:
             break
-        jname = f"{where}.attributes.JOINTS_{k}"
-        jacc = doc.item("accessors", p["attributes"][f"JOINTS_{k}"], jname)
-        if jacc.get("normalized") or jacc["componentType"] == 5126 and not np.all(np.mod(j, 1) == 0):
-            raise doc.err(jname, "expected unsigned byte or short joint indices (not normalized or fractional)")
+        jname, wname = f"{where}.attributes.JOINTS_{k}", f"{where}.attributes.WEIGHTS_{k}"
+        jacc, wacc = (doc.item("accessors", p["attributes"][n], w_) if n in p["attributes"] else None
+                      for n, w_ in ((f"JOINTS_{k}", jname), (f"WEIGHTS_{k}", wname)))  # None: Draco only  # fmt: skip
+        if jacc is not None and (jacc.get("normalized") or jacc["componentType"] not in (5121, 5123)):
+            raise doc.err(
+                jname,
+                "expected unsigned byte or short joint indices (not normalized, not float), got "
+                f"componentType {jacc['componentType']}{' normalized' * bool(jacc.get('normalized'))}",
+            )
+        if wacc is not None and (wacc["componentType"] not in (5126, 5121, 5123)
+                                 or wacc["componentType"] != 5126 and not wacc.get("normalized")):  # fmt: skip
+            raise doc.err(
+                wname,
+                "expected float or normalized unsigned byte/short weights, got componentType "
+                f"{wacc['componentType']}{' normalized' * bool(wacc.get('normalized'))}",
+            )
         j, w = np.asarray(j), np.asarray(w, dtype=np.float64)
         for nm, a in ((f"JOINTS_{k}", j), (f"WEIGHTS_{k}", w)):
             if a.ndim != 2 or a.shape != (nv, 4):
@@ -758,11 +781,27 @@ def _normals(doc, where: str, nrm, pos: np.ndarray, faces: np.ndarray, key: tupl
     nrm = np.asarray(nrm, np.float64)
     if nrm.shape != pos.shape:
         raise doc.err(f"{where}.attributes.NORMAL", f"expected {len(pos)} VEC3 (one per vertex), got {nrm.shape}")
-    bad = ~np.isfinite(nrm).all(1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        length = np.linalg.norm(nrm, axis=1)
+    bad = ~np.isfinite(length) | (length < 1e-6)
+    fixes = []
     if bad.any():
         nrm = np.where(bad[:, None], computed, nrm)
-        warn(doc.path, f"{where}.attributes.NORMAL", f"{int(bad.sum())} normals are NaN or inf; recomputed "
-                                                     "from the faces (the export writes the repaired normals)")  # fmt: skip
+        fixes.append(f"{int(bad.sum())} normals are NaN, inf or zero (recomputed from the faces)")
+        length = np.linalg.norm(nrm, axis=1)
+    acc_i = doc.get("meshes")[key[0]]["primitives"][key[1]]["attributes"].get("NORMAL")  # None: Draco only
+    quantized = (
+        acc_i is not None and doc.item("accessors", acc_i, f"{where}.attributes.NORMAL")["componentType"] != 5126
+    )
+    off = np.abs(length - 1.0)
+    if not quantized and off.max() > 1e-3:
+        fixes.append(f"{int((off > 1e-3).sum())} normals are not unit length (normalised)")
+    if fixes:
+        warn(doc.path, f"{where}.attributes.NORMAL", "; ".join(fixes) + "; the export writes the repaired normals")
+    nrm = nrm / length[:, None]
+    # Off unit length by more than float32 noise is rewritten too (silently below the warning's 1e-3):
+    # the Khronos validator refuses it. Quantized normals keep their own precision.
+    if fixes or not quantized and off.max() > 1e-5:
         doc.overrides[key + ("NORMAL",)] = nrm.astype(np.float32)
     return nrm
 
@@ -828,6 +867,13 @@ def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
     prim.material = mat_i
     pbr = materials[mat_i].get("pbrMetallicRoughness", {})
     prim.base_color = np.asarray(pbr.get("baseColorFactor", [1, 1, 1, 1]), dtype=np.float32)
+    if np.any((prim.base_color < 0) | (prim.base_color > 1)):
+        warn(
+            doc.path,
+            f"materials[{mat_i}].pbrMetallicRoughness.baseColorFactor",
+            f"expected values in 0..1, got {prim.base_color.tolist()}; clamped (the export writes them clamped)",
+        )
+        prim.base_color = np.clip(prim.base_color, 0.0, 1.0)
     tex = pbr.get("baseColorTexture")
     if tex is None:
         return

@@ -143,6 +143,7 @@ def _mesh_sig(js: dict) -> list:
 def _skin_sig(js: dict) -> list:
     skins = copy.deepcopy(js.get("skins", []))
     for s in skins:
+        s.pop("skeleton", None)  # optional; the export drops one that is no common root (the fox's)
         if "inverseBindMatrices" in s:
             s["inverseBindMatrices"] = _acc_sig(js, s["inverseBindMatrices"])
     return skins
@@ -268,12 +269,18 @@ def test_glb_keep_clips(name, split_cesium, tmp_path):
     assert not new, new
 
 
-def test_fox_input_has_its_known_validator_error():
+def test_fox_input_has_its_known_validator_error_and_the_export_drops_it(tmp_path):
     rep = report_of(asset("fox_quaternius.glb"))
     if rep is None:
         pytest.skip("gltf-validator not installed and ANIMASPARK_SKIP_VALIDATOR=1")
     errs = validator_errors(rep)
     assert ("SKIN_SKELETON_INVALID", "/skins/0/skeleton") in errs
+    rig = rig_of(asset("fox_quaternius.glb"))
+    out = tmp_path / "fox.glb"
+    with pytest.warns(AnimaSparkWarning, match="references to nothing"):
+        export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), FPS, out)
+    assert not validator_errors(gltf_validator_report(out)), sorted(validator_errors(gltf_validator_report(out)))
+    assert "skeleton" not in load_document(out).json["skins"][0]
 
 
 def test_rotations_are_sign_continuous_through_a_full_turn(tmp_path):

@@ -726,6 +726,28 @@ _rep("repeated-joint-in-vertex", _dup_joint, "repeated joints")
 _rep("weights-off-by-1e-5", lambda js, b: accessor_view(js, b, prim_attr(js, "WEIGHTS_0")).__imul__(np.float32(1 + 1e-5)),
      "")  # fmt: skip
 CASES[-1].expect = "ok"
+_rep("position-bounds-wrong", lambda js, b: js["accessors"][prim_attr(js, "POSITION")].update(min=[0, 0], max=[9, 9, 9]),
+     "")  # fmt: skip
+CASES[-1].expect = "ok"
+_rep("position-bounds-missing", lambda js, b: [js["accessors"][prim_attr(js, "POSITION")].pop(k) for k in ("min", "max")],
+     "")  # fmt: skip
+CASES[-1].expect = "ok"
+_rep("rotation-not-unit", lambda js, b: js["nodes"][0].update(rotation=[2 * x for x in js["nodes"][0]["rotation"]]), "")
+CASES[-1].expect = "ok"
+_rep("base-color-out-of-range", lambda js, b: js["materials"][0]["pbrMetallicRoughness"].update(
+    baseColorFactor=[1.5, -0.2, 0.3, 1.0], metallicFactor=3.0), "clamped")  # fmt: skip
+_rep("normals-not-unit", lambda js, b: accessor_view(js, b, prim_attr(js, "NORMAL")).__imul__(np.float32(1.7)),
+     "not unit length")  # fmt: skip
+_rep("skeleton-not-a-common-root", lambda js, b: js["skins"][0].update(skeleton=len(js["nodes"]) - 1),
+     "no common root")  # fmt: skip
+_vals("float-joints", lambda js, b: js["accessors"][prim_attr(js, "JOINTS_0")].update(componentType=5126, count=1),
+      "JOINTS_0", "componentType 5126")  # fmt: skip
+_vals("uint8-weights-not-normalized", lambda js, b: js["accessors"][prim_attr(js, "WEIGHTS_0")].update(normalized=False),
+      "WEIGHTS_0", weights_dtype="uint8")  # fmt: skip
+_vals("float-indices", lambda js, b: js["accessors"][prim_attr(js, "indices")].update(componentType=5126), "indices")
+_vals("name-not-a-string", lambda js, b: js["nodes"][1].update(name=7), "nodes[1].name")
+_vals("metallic-factor-string", lambda js, b: js["materials"][0]["pbrMetallicRoughness"].update(metallicFactor="1"),
+      "metallicFactor")  # fmt: skip
 _rep("dangling-material", lambda js, b: js["meshes"][0]["primitives"][0].update(material=42), "material 42")
 
 
