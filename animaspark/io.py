@@ -206,7 +206,7 @@ def _why(e: Exception) -> str:
     return f"{type(e).__name__}: {first}" if first else type(e).__name__
 
 
-def read_video(path: str | Path, field: str | None = "video.path",
+def read_video(path: str | Path, field: str | None = None,
                max_bytes: int | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
     """Returns (frames T H W 3 uint8 RGB, fps); refused past max_bytes (config.MAX_VIDEO_BYTES)."""
     from .config import MAX_VIDEO_BYTES
