@@ -127,6 +127,7 @@ _SCHEMA = ("obj", {
     }, ("byteLength",)), 0),
     "images": ("list", ("obj", {"uri": ("str",), "bufferView": _U, "mimeType": ("str",)}, ()), 0),
     "textures": ("list", ("obj", {"source": _U, "sampler": _U}, ()), 0),
+    "samplers": ("list", ("obj", {k: _U for k in ("magFilter", "minFilter", "wrapS", "wrapT")}, ()), 0),
     "materials": ("list", ("obj", {
         "pbrMetallicRoughness": ("obj", {"baseColorFactor": ("nums", 4), "baseColorTexture": _TEXINFO,
                                          "metallicFactor": ("num",), "roughnessFactor": ("num",),
@@ -221,17 +222,20 @@ def _finite_number(x: float) -> bool:
         return False
 
 
-def _json_depth(obj: Any) -> int:
-    """Nesting depth of a parsed JSON value (iterative: no recursion limit)."""
-    depth, stack = 0, [(obj, 1)]
+def _walk_json(path: Path, obj: Any) -> None:
+    """Refuse JSON nested deeper than MAX_JSON_DEPTH and non-finite numbers anywhere (NaN, Infinity and
+    1e999 are not JSON; written back they would make the output unreadable). Iterative: no recursion."""
+    stack: list[tuple[Any, int, tuple]] = [(obj, 1, ())]
     while stack:
-        o, d = stack.pop()
+        o, d, where = stack.pop()
         if isinstance(o, (dict, list)):
-            depth = max(depth, d)
-            if depth > MAX_JSON_DEPTH:
-                return depth
-            stack.extend((c, d + 1) for c in (o.values() if isinstance(o, dict) else o))
-    return depth
+            if d > MAX_JSON_DEPTH:
+                raise AnimaSparkError(path, "JSON", f"expected JSON nested at most {MAX_JSON_DEPTH} deep")
+            items = o.items() if isinstance(o, dict) else enumerate(o)
+            stack.extend((c, d + 1, (*where, k)) for k, c in items)
+        elif isinstance(o, float) and not math.isfinite(o):
+            field = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in where).lstrip(".")
+            raise AnimaSparkError(path, field or "JSON", f"expected a finite number, got {o!r}")
 
 
 def _parse_json(path: Path, data: bytes, where: str) -> Any:
@@ -666,8 +670,7 @@ def load_document(path: str | Path) -> GltfDocument:
             raise AnimaSparkError(path, None, f"expected a readable file ({e.strerror or e})") from e
     if not isinstance(doc_json, dict) or not isinstance(doc_json.get("asset"), dict):
         raise AnimaSparkError(path, "asset", "expected a glTF JSON object with an 'asset' field")
-    if _json_depth(doc_json) > MAX_JSON_DEPTH:
-        raise AnimaSparkError(path, "JSON", f"expected JSON nested at most {MAX_JSON_DEPTH} deep")
+    _walk_json(path, doc_json)
     version = doc_json["asset"].get("version")
     if not str(version).startswith("2"):
         raise AnimaSparkError(path, "asset.version", f"expected glTF 2.x, got {version!r}")

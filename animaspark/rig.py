@@ -13,7 +13,9 @@ of a joint (armature nodes with scale or an axis-changing matrix) is part of the
 
 from __future__ import annotations
 
+import os
 import stat
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -859,6 +861,25 @@ def _image_pixels(data: bytes) -> int | None:
     return None
 
 
+@contextmanager
+def _native_stderr_silenced():
+    """libjpeg prints 'Corrupt JPEG data: ...' straight to file descriptor 2: a run's stderr must stay
+    one line per problem (the texture is judged by whether it decodes)."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
     """Base colour and base-colour texture. A dangling, missing or undecodable texture renders
     untextured with a warning (and is marked broken, so the export drops it)."""
@@ -895,7 +916,8 @@ def _apply_material(doc, prim: Primitive, mat_i, materials, cache) -> None:
                 problem = f"images[{src}] declares {px} pixels (more than {MAX_TEXTURE_PIXELS})"
             else:
                 try:
-                    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+                    with _native_stderr_silenced():
+                        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
                 except cv2.error as e:
                     problem = f"images[{src}] does not decode ({str(e).strip().splitlines()[-1]})"
                 if img is None and problem is None:

@@ -681,6 +681,10 @@ def _texture(folder: Path, how: str) -> Path:
         js["textures"] = [{"source": 4}]
     elif how == "undecodable":
         (folder / "tex.png").write_bytes(random.Random(SEED).randbytes(300))
+    elif how == "corrupt-jpeg":  # an end marker inside the scan: libjpeg decodes it and complains on fd 2
+        jpg = bytearray(cv2.imencode(".jpg", np.random.default_rng(SEED).integers(0, 255, (64, 64, 3), np.uint8))[1])
+        jpg[len(jpg) // 2 : len(jpg) // 2 + 4] = b"\xff\xd9\x00\x00"
+        (folder / "tex.png").write_bytes(bytes(jpg))
     elif how == "normal-map-missing":
         js["materials"][0]["normalTexture"] = {"index": 1}
         js["textures"].append({"source": 1})
@@ -690,6 +694,7 @@ def _texture(folder: Path, how: str) -> Path:
 
 for _how in ("missing", "dangling-texture", "dangling-image", "undecodable"):
     CASES.append(Case(f"quirk-texture-{_how}", lambda f, h=_how: _texture(f, h), "repair", ("untextured",)))
+CASES.append(Case("quirk-texture-corrupt-jpeg", lambda f: _texture(f, "corrupt-jpeg"), "ok"))
 CASES.append(Case("quirk-texture-normal-map-missing", lambda f: _texture(f, "normal-map-missing"), "repair",
                   ("texture or material references",)))  # fmt: skip
 
@@ -748,6 +753,8 @@ _vals("float-indices", lambda js, b: js["accessors"][prim_attr(js, "indices")].u
 _vals("name-not-a-string", lambda js, b: js["nodes"][1].update(name=7), "nodes[1].name")
 _vals("metallic-factor-string", lambda js, b: js["materials"][0]["pbrMetallicRoughness"].update(metallicFactor="1"),
       "metallicFactor")  # fmt: skip
+_vals("nan-in-a-sampler", lambda js, b: js.update(samplers=[{"wrapS": float("nan")}]), "samplers[0].wrapS")
+_vals("infinity-in-extras", lambda js, b: js["nodes"][0].update(extras={"k": [1, float("inf")]}), "extras.k[1]")
 _rep("dangling-material", lambda js, b: js["meshes"][0]["primitives"][0].update(material=42), "material 42")
 
 
@@ -890,6 +897,7 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
            str(root / "cases.json"), str(root / "results.json")]  # fmt: skip
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    assert "Corrupt JPEG" not in proc.stderr, proc.stderr[-2000:]  # native decoders must not print
     results = json.loads((root / "results.json").read_text())
     return {"root": root, "results": results, "listing": {c["name"]: c for c in listing}, "missing": missing}
 
