@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import AnimaSparkError
+from .errors import AnimaSparkError, warn
 
 MIN_DISKS = 3  # a similarity has 4 degrees of freedom: 2 points fix it, a third checks it
 MAX_SCALE_CHANGE = 0.5  # refuse scales outside [1 / 1.5, 1.5]: that is not the same framing
@@ -78,6 +78,10 @@ def register_frame0(frame0: np.ndarray, meta: dict, source: str = "video") -> Re
     base = np.array([j["pixel"] for j in joints], dtype=np.float64)
     shown = np.array([not j["hidden_by_joint"] and j.get("in_frame", True) for j in joints])
     radius = float(meta["style"]["joint_radius_px"])
+    if shown.sum() < MIN_DISKS:  # a rig of one or two drawn joints: nothing to fit a similarity to
+        warn(source, "frame 0", f"conditioning.png shows {int(shown.sum())} joint disk(s), too few to register "
+             f"frame 0 (at least {MIN_DISKS}); the frames are used as they are")  # fmt: skip
+        return Registration(np.hstack([np.eye(2), np.zeros((2, 1))]), 1.0, 0.0, (0.0, 0.0), 0, 0, 0.0, True)
     tol = max(1.5, 0.5 * radius)
     # pass 1: colour decides alone (the disks may have moved by more than the seeds allow for)
     det = detect_joints(frame0, colors, radius, seeds=None)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from animaspark.config import CameraConfig, ExportConfig, ModelConfig, RenderConfig
-from animaspark.errors import AnimaSparkError
+from animaspark.errors import AnimaSparkError, AnimaSparkWarning
 from animaspark.evaluate import score_round_trip
 from animaspark.io import write_video
 from animaspark.kinematics import KinematicsConfig
@@ -92,6 +92,14 @@ def test_frame_without_disks_cannot_be_registered(fox):
     far = warp(f0[None], similarity(0.5, 0.0, (0.0, 0.0), f0.shape[1], f0.shape[0]))[0]
     with pytest.raises(AnimaSparkError, match="frame 0"):
         register_frame0(far, fox["meta"], "clip.mp4")
+
+
+def test_too_few_disks_to_register_is_a_warning_not_a_refusal(fox):
+    """A rig that draws only two joints cannot be registered: the frames are kept as they are, and said so."""
+    meta = {**fox["meta"], "joints": [j for j in fox["meta"]["joints"] if not j["hidden_by_joint"]][:2]}
+    with pytest.warns(AnimaSparkWarning, match="too few to register"):
+        reg = register_frame0(fox["frames"][0], meta, "clip.mp4")
+    assert reg.identity and np.allclose(reg.matrix, [[1, 0, 0], [0, 1, 0]])
 
 
 def test_rescaled_and_shifted_video_recovers_the_aligned_motion(fox, tmp_path):
