@@ -9,6 +9,14 @@ Shape legend (Nn: all nodes, J: joints, V: vertices of one primitive, T: frames)
 
 Coordinates: world space is the glTF scene space (metres, +Y up by glTF convention); every ancestor
 of a joint (armature nodes with scale or an axis-changing matrix) is part of the hierarchy.
+
+Bad input (the document itself is schema-checked by `gltf.load_document`): what cannot be right is one
+AnimaSparkError line (a joint index out of range where the weight is not 0, 1e38 coordinates, normalized
+JOINTS, more than `max_joints` joints, ...); what real exporters get slightly wrong is repaired with one
+warning naming the count, and the repaired values are recorded in `doc.overrides` so that the GLB export
+writes them (weights: NaN, all zero, off 1, repeated joints; normals: NaN, zero, non-unit); textures that
+are missing, dangling or undecodable render untextured; clips that cannot be played are dropped with a
+warning and refused when asked for (`Rig.dropped_clips`).
 """
 
 from __future__ import annotations
