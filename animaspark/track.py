@@ -216,8 +216,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
         core = _interior(labels)
         counts = np.bincount(core.ravel(), minlength=N + 1)[1:]
         pred = pos + vel
-        skel = _chain_predict(pos, pos2, pred, vis[t - 1] if t > 0 else None, vis[t - 2] if t > 1 else None,
-                              parents, order) if chain and t > 1 else None  # fmt: skip
+        skel = None  # the chain's prediction, computed when a joint is not where its own motion puts it
         ok = np.isfinite(pred[:, 0])
         cx = np.clip(np.round(np.nan_to_num(pred[:, 0])).astype(int), 0, W - 1)
         cy = np.clip(np.round(np.nan_to_num(pred[:, 1])).astype(int), 0, H - 1)
@@ -291,6 +290,8 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                     f = False
             if f and t > 0 and math.hypot(*(c - pred[j])) > cfg.max_jump * radius + 2.0 * math.hypot(*vel[j]):
                 f = False  # refuse a jump: a lost joint, not another disk
+            if not f and chain and t > 1 and skel is None:
+                skel = _chain_predict(pos, pos2, pred, vis[t - 1], vis[t - 2], parents, order)
             if not f and skel is not None and np.isfinite(skel[j, 0]) and math.hypot(*(skel[j] - pred[j])) > radius:
                 # not near its own extrapolation: look where its chain puts it (a fast limb)
                 c3 = _window_blob(core, j, skel[j], R0, W, H, cfg.min_area * area0[j])
