@@ -84,6 +84,19 @@ Arithmetic
     per rank 0 only, so resume under FSDP is unverified.
 
 Time-limited jobs: train.stop_at=K stops after step K with a checkpoint and no final LoRA; rerun with resume=latest.
+
+Data: each clip is first resampled (nearest frame) from its file's frame rate to data.fps (0 = the variant's: 5B 24,
+A14B 16, tiny 16), then takes the resolution bucket nearest its aspect and the longest frame bucket it fills
+(data.frames = [] = auto: the variant's count, or the longest 4k + 1 a shorter clip fills). train.dry_run=true
+prints this plan per clip, the steps, each expert's share of training samples (P(s >= boundary) under the shifted
+logit-normal) against its share of inference steps, and the table's arithmetic for each bucket (estimate_step),
+without weights or a GPU.
+
+Devices: the pipeline is loaded without model offload for training, whatever the preset says (A14B's cpu_offload is
+for inference: under training its hooks would move the LoRA params and grads between devices at every expert
+switch); validation offloads only around itself (validation_placement) and gives the experts back. Models and the
+optimizer go through one accelerate.prepare call (FSDP2 replaces the parameters when it shards), and clipping
+takes the prepared models' parameters.
 """
 
 from __future__ import annotations

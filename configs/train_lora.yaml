@@ -45,12 +45,16 @@ train:
   gradient_checkpointing: true
   log_every: 1
   stop_at: 0             # stop after this step with a checkpoint (time-limited jobs), 0 = max_steps
+  dry_run: false         # print the plan (clips per bucket, skips and why, steps, expert shares, memory and step
+                         # time estimates) and exit: no weights, no GPU
 
 data:
   manifest: ""           # JSONL: {"id", "video", "prompt", "image"?, "accepted"?, "render"?}
   sizes: []              # [W, H] buckets (A14B: multiples of 16; 5B: of 32); a clip takes the nearest aspect;
                          # [] = the variant's size: tiny 64x64, 5B 1280x704, A14B 832x480 (720p: [[1280, 720]])
-  frames: []             # frame buckets (4k + 1); a clip takes the longest it can fill; [] = 9 | 121 | 81
+  frames: []             # frame buckets (4k + 1); a clip takes the longest it can fill; [] = auto: the variant's
+                         # (tiny 9, 5B 121, A14B 81), or the longest 4k + 1 a shorter clip fills
+  fps: 0                 # clips are resampled to this frame rate first; 0 = the variant's (5B 24, A14B 16, tiny 16)
   frame_stride: 1
   prompt_template: ""    # "" = inference's multi-layer template; "{prompt}" = the prompt as written
   cache_dir: ""          # "" = <manifest folder>/.latent_cache

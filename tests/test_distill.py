@@ -1,0 +1,99 @@
+"""The distillation loop as users run it: data_curation/curate.py with its defaults (the 5B student: 121 frames at
+24 fps) writes a manifest; the README's GPU training commands plan from it (train.dry_run, both real variants) and a
+real-variant layout trains on it in the variant's own bucket."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import REPO, asset, compose, run_cli
+
+
+@pytest.fixture(scope="module")
+def curated(tmp_path_factory) -> Path:
+    """One accepted clip curated with the defaults (frames and fps from curation.student, the 5B)."""
+    asset("fish_quaternius.glb")
+    out = tmp_path_factory.mktemp("curated")
+    r = run_cli(["teacher=synthetic", "curation.clips_per_pair=1", "curation.motions=[swim]",
+                 "curation.categories=[fish]", f"hydra.run.dir={out}"], script="data_curation/curate.py")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    rec = json.loads((out / "manifest.jsonl").read_text().splitlines()[0])
+    assert rec["accepted"] and (rec["frames"], rec["fps"]) == (121, 24.0), rec.get("reasons")
+    return out / "manifest.jsonl"
+
+
+def readme_training_commands() -> list[list[str]]:
+    """The README's `accelerate launch ... train_lora.py ...` commands, as their train_lora.py arguments."""
+    text = (REPO / "README.md").read_text(encoding="utf-8").replace("\\\n", " ")
+    cmds = [shlex.split(m.group(1)) for m in re.finditer(r"accelerate launch .*?train_lora\.py (.*)", text)]
+    assert len(cmds) >= 2, "expected the 5B and A14B GPU commands in the README"
+    return cmds
+
+
+def test_readme_gpu_commands_dry_run_on_a_default_curated_manifest(curated, tmp_path):
+    want = {"wan22_ti2v_5b": ("1280x704x121: 1", "0 clips resampled"),
+            "wan22_i2v_a14b": ("832x480x81: 1", "1 clips resampled")}  # fmt: skip
+    seen = set()
+    for args in readme_training_commands():
+        args = [f"data.manifest={curated}" if a.startswith("data.manifest=") else a for a in args]
+        variant = next(a.split("=", 1)[1] for a in args if a.startswith("variant="))
+        out = tmp_path / variant
+        r = run_cli([*args, "train.dry_run=true", f"hydra.run.dir={out}"], script="train_lora.py", timeout=120)
+        assert r.returncode == 0, r.stderr[-2000:]
+        bucket, resampled = want[variant]
+        assert bucket in r.stdout and resampled in r.stdout and "0 skipped" in r.stdout, r.stdout
+        assert "peak ~" in r.stdout and "step ~" in r.stdout and "Traceback" not in r.stderr
+        assert not (out / "lora").exists()  # nothing trained, no weights read (the README's paths do not exist)
+        seen.add(variant)
+    assert seen == set(want)
+    a14b = run_cli(["variant=wan22_i2v_a14b", f"data.manifest={curated}", "train.dry_run=true",
+                    f"hydra.run.dir={tmp_path / 'both'}"], script="train_lora.py", timeout=120)  # fmt: skip
+    assert a14b.returncode == 0, a14b.stderr[-2000:]
+    assert "expert transformer (high noise, t >= 900): 28% of training samples" in a14b.stdout, a14b.stdout
+    assert "expert transformer_2 (low noise, t < 900): 72% of training samples" in a14b.stdout
+
+
+def test_dry_run_reports_skips_and_refuses_an_unusable_manifest(curated, tmp_path):
+    from animaspark.errors import AnimaSparkError
+    from animaspark.train import run_training
+
+    clip = json.loads(curated.read_text().splitlines()[0])  # its paths are relative to the manifest's folder
+    lines = [dict(clip, id="a"), dict(clip, id="short", frames=3), {"id": "gone", "video": "nope.mp4", "prompt": "p"}]
+    (curated.parent / "m.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    cfg = compose(["variant=wan22_ti2v_5b", f"data.manifest={curated.parent / 'm.jsonl'}", "train.dry_run=true"],
+                  config_name="train_lora")  # fmt: skip
+    cfg.pop("hydra", None)
+    plan = run_training(cfg, tmp_path / "r")
+    assert plan["buckets"] == {"1280x704x121": 1} and len(plan["skipped"]) == 2
+    assert any("short" in s and "fewer than the smallest bucket 5" in s for s in plan["skipped"])
+    assert any("gone" in s and "unreadable video" in s for s in plan["skipped"])
+    (curated.parent / "m.jsonl").write_text(json.dumps(lines[2]) + "\n")
+    with pytest.raises(AnimaSparkError, match="no usable clips"):
+        run_training(cfg, tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+def test_curated_clip_trains_in_the_real_variants_bucket(curated, tmp_path):
+    """The 5B variant (a tiny 5B-layout folder) on the default curated clip: frames auto (121 at 24 fps, no
+    resampling); A14B layout: resampled 24 -> 16 fps, 81 frames."""
+    from animaspark.train import run_training
+    from animaspark.wan import build_tiny_pipeline
+
+    for kind, variant, frames in (("ti2v", "wan22_ti2v_5b", 121), ("a14b", "wan22_i2v_a14b", 81)):
+        folder = tmp_path / kind
+        build_tiny_pipeline(kind).save_pretrained(folder)
+        cfg = compose([f"variant={variant}", f"weights={folder}", f"data.manifest={curated}", "data.sizes=[[64,64]]",
+                       "log.wandb=false", "train.max_steps=1", "train.checkpoint_every=0", "lora.rank=4",
+                       "train.experts=high", f"data.cache_dir={tmp_path / 'cache'}"], config_name="train_lora")  # fmt: skip
+        cfg.pop("hydra", None)
+        out = run_training(cfg, tmp_path / f"run_{kind}")
+        assert out["clips"] == 1
+        from safetensors.torch import load_file
+
+        cached = [load_file(str(p))["x0"] for p in (tmp_path / "cache").glob("*.safetensors")]
+        assert any(x.shape[1] == (frames - 1) // 4 + 1 for x in cached), [x.shape for x in cached]
