@@ -185,6 +185,10 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     border0 = _border_color(frames[0])
     recolored = 0
     chain = parents is not None and cfg.skeleton_prior
+    refused = 0
+    if parents is not None:  # base bone lengths in the image (the identity check's reach)
+        bone0 = np.array([np.linalg.norm(queries[j] - queries[p]) if p >= 0 else 0.0 for j, p in enumerate(parents)])
+        bone0 = np.nan_to_num(bone0, nan=np.inf)
     pos2 = pos.copy()  # positions two frames back (the chain's angular velocity)
     tracks = np.full((T, N, 2), np.nan)
     vis = np.zeros((T, N), dtype=bool)
@@ -322,6 +326,8 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             # frame 0 is the detection itself: seen joints sit where they were detected
             found = seen0 & ok
             cen = np.where(found[:, None], pos, np.nan)
+        elif parents is not None:
+            refused += _identity_check(found, cen, pred, pos, parents, order, bone0, radius, queries)
         for j in order:
             if found[j]:
                 if t > 0 and lost[j] == 0:
@@ -372,7 +378,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             tracks[t, j] = pos[j]
         pos2 = prev
     info = {"tolerance_median": float(np.median(tol)), "partial_refined": partial_refined, "reacquired": reacquired,
-            "disk_area_px": float(area0[0]) if N else 0.0, "recolored": recolored,
+            "disk_area_px": float(area0[0]) if N else 0.0, "recolored": recolored, "identity_refused": refused,
             "chain_prior": bool(chain)}  # fmt: skip
     return Tracks(tracks, vis, conf, "color", info, est)
 
@@ -400,6 +406,37 @@ def _kin(parents: np.ndarray | None, N: int) -> np.ndarray:
             if parents[p] >= 0:
                 up[j, parents[p]] = True
     return np.eye(N, dtype=bool) | up | up.T
+
+
+def _identity_check(found: np.ndarray, cen: np.ndarray, pred: np.ndarray, pos: np.ndarray, parents: np.ndarray,
+                    order: list[int], bone0: np.ndarray, radius: float, base: np.ndarray) -> int:  # fmt: skip
+    """Identity against the skeleton (in place on `found`): a disk the joint's own bone cannot reach
+    from its parent (farther than twice the base bone plus six radii: foreshortening only shortens
+    a bone, a bone along the view axis may unfold), or a disk another found joint sits on (two disks
+    of similar colour: the one farther from its prediction yields; not two drawn at one place in
+    frame 0, `base`) is not this joint. Returns the number refused."""
+    n = 0
+    for j in order:
+        p = parents[j]
+        if not found[j] or p < 0:
+            continue
+        ref = cen[p] if found[p] else pos[p]
+        if np.all(np.isfinite(ref)) and np.linalg.norm(cen[j] - ref) > 2.0 * bone0[j] + 6.0 * radius:
+            found[j] = False
+            n += 1
+    idx = np.flatnonzero(found)
+    if len(idx) > 1:
+        c = cen[idx]
+        d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        a, b = np.nonzero(np.triu(d < 0.6 * radius))
+        for i, k in zip(idx[a], idx[b]):
+            if found[i] and found[k] and not np.linalg.norm(base[i] - base[k]) < 1.5 * radius:
+                far_i = np.linalg.norm(cen[i] - pred[i])
+                far_k = np.linalg.norm(cen[k] - pred[k])
+                found[i if far_i > far_k else k] = False
+                n += 1
+    return n
 
 
 def _colocated(base: np.ndarray, radius: float) -> np.ndarray:
