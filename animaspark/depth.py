@@ -200,13 +200,14 @@ def track_noise_px(px: np.ndarray, floor: float = 0.0) -> np.ndarray:
 def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: float,
                 rule: AutoRule | None = None, valid: np.ndarray | None = None,
                 stretchy: np.ndarray | None = None, noise: np.ndarray | None = None,
-                ratio0: np.ndarray | None = None) -> AutoChoice:  # fmt: skip
+                ratio0: np.ndarray | None = None, loose: np.ndarray | None = None) -> AutoChoice:  # fmt: skip
     """Per bone and frame, whether foreshortening is trusted (see AutoRule). valid (T, J): frames where
     the bone's ends were measured (others take no depth); stretchy (J,): bones known not to be rigid
     (e.g. the rig's own clips stretch them, `rig_stretch`); noise (J,): the image length noise of each
     bone as a share of its 3D length (tracking noise: the two ends' position noise / length); ratio0
     (J,): the base pose's image length / 3D length (exact): depth is used where the image length has
-    moved away from it (the planar lift keeps the base pose's own foreshortening)."""
+    moved away from it (the planar lift keeps the base pose's own foreshortening); loose (J,): bones
+    the rig's clips stretch a little (not rigid, but too little for a translation to pay): planar."""
     rule = rule or AutoRule()
     T, J = uv.shape[:2]
     ratio = np.linalg.norm(uv, axis=-1) / np.maximum(length[None], 1e-12)
@@ -214,6 +215,7 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
     noise = np.zeros(J) if noise is None else noise
     ratio0 = np.ones(J) if ratio0 is None else ratio0
     st = np.zeros(J, bool) if stretchy is None else stretchy.copy()
+    loose = np.zeros(J, bool) if loose is None else loose & ~st
     w = np.zeros((T, J))
     planar: dict[int, str] = {}
     has = valid.any(0) & (parents >= 0)
@@ -225,7 +227,7 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
         short[has] = np.nanpercentile(np.abs(rv - ratio0[has]), 90, axis=0)
     # only bones near full length in the base pose can show drift above it: their median is the
     # video's drift level, the least assumed for every bone (a video model drifts them all)
-    seen = (parents >= 0) & (ratio0 > 0.95) & (length / alpha >= rule.min_px) & ~st
+    seen = (parents >= 0) & (ratio0 > 0.95) & (length / alpha >= rule.min_px) & ~st & ~loose
     level = float(np.median(drift[seen])) if seen.any() else 0.0
     for j in range(J):
         if parents[j] < 0:
@@ -238,6 +240,8 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
             planar[j] = "its length varies in the rig's clips, here within the tracking noise"
         elif st[j]:
             planar[j] = "its length varies in the rig's clips (moves by translation)"
+        elif loose[j]:
+            planar[j] = "its length varies a little in the rig's clips"
         elif length[j] / alpha < rule.min_px:
             planar[j] = f"short in the image ({length[j] / alpha:.1f} px < {rule.min_px:g})"
         elif not len(r):
@@ -274,7 +278,8 @@ def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 8) 
 
 
 def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.ndarray, mode: str = "depth",
-                 alpha: float = 1.0, rule: AutoRule | None = None, stretchy: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+                 alpha: float = 1.0, rule: AutoRule | None = None, stretchy: np.ndarray | None = None,
+                 loose: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """(T, J, 3): the ceiling of a foreshortening lift, from the true projections of gt (T, J, 3) with
     base (J, 3) = gt's frame 0 as the base pose: every bone's in-plane part exact, its view-axis part
     from its base length, the sign by continuity; roots at their true in-plane position and base depth.
@@ -292,7 +297,7 @@ def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.nd
     bones, guess = bone_vectors(uv, b0, n, length)
     if mode == "auto":
         r0 = np.linalg.norm(b0 - (b0 @ n)[:, None] * n, axis=-1) / np.maximum(length, 1e-12)
-        ch = auto_choice(uv, length, parents, alpha, rule, stretchy=stretchy, ratio0=r0)
+        ch = auto_choice(uv, length, parents, alpha, rule, stretchy=stretchy, ratio0=r0, loose=loose)
         bones = mix(bones, planar_bones(uv, b0, n), np.where(guess, 0.0, ch.weight), length)
         bones[:, ch.stretchy] = uv[:, ch.stretchy] + (b0[ch.stretchy] @ n)[None, :, None] * n
     elif mode != "depth":

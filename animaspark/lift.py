@@ -64,8 +64,9 @@ class LiftConfig:
     # auto: bones whose 3D length varies by more than this share over the rig's own clips are not
     # rigid (translation/scale channels, IK targets under the root): they move by translation
     rig_stretch: float = 0.005
+    translate_stretch: float = 0.05  # ... and by more than this share: they move by translation
     min_px: float = 8.0  # auto: shorter bones (3D length in pixels) stay planar
-    margin: float = 0.0  # auto: depth below (1 - margin - k_noise * drift) x the 3D length
+    margin: float = 0.02  # auto: depth where the image length moved by > margin + k_noise * noise (of L)
     k_noise: float = 2.0
     stretch: float = 0.06  # auto: image length above (1 + stretch) x the 3D length: not rigid
     drift_share: float = 0.5  # auto: the safety rule (depth.AutoRule)
@@ -275,9 +276,10 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
         stretchy = np.zeros(J, bool)
     else:
-        st = dp.rig_stretch(rig, joints, parents) > cfg.rig_stretch if rig.clips else None
+        rs = dp.rig_stretch(rig, joints, parents) if rig.clips else np.zeros(J)
+        st, loose = rs > cfg.translate_stretch, rs > cfg.rig_stretch
         r0 = np.linalg.norm(b0 - (b0 @ n_axis)[:, None] * n_axis, axis=-1) / np.maximum(length, 1e-12)
-        ch = dp.auto_choice(uv, length, parents, camera.alpha, cfg.rule(), valid, st, noise, r0)
+        ch = dp.auto_choice(uv, length, parents, camera.alpha, cfg.rule(), valid, st, noise, r0, loose)
         w, stretchy = np.where(guess, 0.0, ch.weight), ch.stretchy
         info["sign_guess_share"] = float((guess & (ch.weight > 0)).mean())
         info["planar_bones"] = {names[j]: why for j, why in sorted(ch.planar_bones.items())}
@@ -381,8 +383,9 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
             return 1.0 - mpjpe(x, gt, ctx.diag) / frozen if frozen > 0 else float("nan")
 
         n = np.cross(cam.right, cam.up)
-        st = dp.rig_stretch(rig, ctx.joints[keep], sub) > base_cfg.rig_stretch
-        out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st))}
+        rs = dp.rig_stretch(rig, ctx.joints[keep], sub)
+        st, loose = rs > base_cfg.translate_stretch, rs > base_cfg.rig_stretch
+        out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st, loose))}
         tr, kin = ex.tracks, ex.kin
         pos = measured_positions(tr.tracks, tr.visibility, tr.estimated, 0.5)
         for m in modes:

@@ -88,9 +88,13 @@ def test_bone_swung_towards_camera_is_recovered_with_sign_and_magnitude(mode, ti
     tilt_gt = np.arcsin(np.clip(b_gt @ n / L, -1, 1))
     tilt_rec = np.arcsin(np.clip(b_rec @ n / L, -1, 1))
     assert np.allclose(tilt_gt, np.linspace(tilt0, tilt1, len(gt)), atol=1e-6)
-    assert np.abs(tilt_rec - tilt_gt).max() < np.radians(0.5), np.degrees(tilt_rec - tilt_gt)
+    # auto reads depth where the image length has clearly moved (LiftConfig.margin); planar before
+    clear = np.abs(np.cos(tilt_gt) - np.cos(tilt0)) > (0.03 if mode == "auto" else -1)
+    assert clear[2:].all()
+    assert np.abs(tilt_rec - tilt_gt)[clear].max() < np.radians(0.5), np.degrees(tilt_rec - tilt_gt)
+    assert np.all(np.abs(tilt_rec - tilt_gt) <= np.abs(tilt_gt - tilt0) + np.radians(0.5))
     scale = np.ptp(gt[0], axis=0).max()
-    assert np.abs(rec - gt).max() < 1e-3 * scale
+    assert np.abs(rec - gt)[clear].max() < 1e-3 * scale
     # the planar lift cannot: it keeps the base tilt
     planar = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode="planar"), kin.bone)
     pb = rig.joint_positions(rig.world(planar.local))[:, idx]
@@ -241,7 +245,7 @@ def test_length_drift_of_the_order_of_the_foreshortening_falls_back_to_planar():
             px[:, c] = px[:, par[c]] + (1 + drift[:, c, None]) * (px0[c] - px0[par[c]])
     kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px0, par, KinematicsConfig(sigma=0, min_bone_px=0.5))
     names = [str(k) for k in range(len(idx))]
-    cfg = LiftConfig(mode="auto", rig_stretch=10.0, stretch=0.2)  # nothing counts as stretchy here
+    cfg = LiftConfig(mode="auto", rig_stretch=10.0, translate_stretch=10.0, stretch=0.2)  # nothing stretchy here
     res = lift(rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px, cfg, kin.bone, positions_px=px, names=names)
     long_bones = [c for c in np.flatnonzero(par >= 0) if np.linalg.norm(px0[c] - px0[par[c]]) > 20]
     assert long_bones
@@ -289,7 +293,7 @@ def test_round_trip_gt_rows_show_both_ceilings_and_auto_beats_planar():
     rows = bm.run_case(case, ["none"], ["gt"], frames=25, hooks=[lift_columns(("auto", "depth"))])
     (r,) = rows
     assert r["oracle"] < 0.6 and r["oracle_depth"] > 0.95  # the planar ceiling is low; depth's is high
-    assert r["oracle_auto"] > 0.95
+    assert r["oracle_auto"] > r["oracle"] + 0.2
     assert abs(r["recovery"] - r["oracle"]) < 0.03  # the planar lift reaches its ceiling here
     assert r["recovery_depth"] > 0.95
     assert r["recovery_auto"] > r["oracle"] + 0.15

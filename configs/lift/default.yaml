@@ -11,9 +11,10 @@ branch_offsets: true
 mode: planar
 # auto: bones whose 3D length varies by more than this share over the rig's own clips are not rigid
 rig_stretch: 0.005
+translate_stretch: 0.05  # auto: ... and by more than this: the bone moves by translation (IK targets, bobbing hips)
 min_px: 8.0         # auto: bones shorter than this in pixels stay planar
-margin: 0.0         # auto: depth where image length < (1 - margin - k_noise * drift) x 3D length
-k_noise: 2.0        # auto: drift = 90th percentile of how far image lengths exceed the 3D length
+margin: 0.02        # auto: depth where the image length moved from the base pose's by > margin + k_noise * noise (share of the 3D length)
+k_noise: 2.0        # auto: noise = max(tracking noise, drift: how far image lengths exceed the 3D length)
 stretch: 0.06       # auto: image length above (1 + stretch) x 3D length somewhere: not rigid
 drift_share: 0.5    # auto, the safety rule: drift > drift_share x the foreshortening read: planar
 noise_px: 0.2       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts)
