@@ -4,6 +4,8 @@ export (previews excluded), on 81-frame 832x480 reference videos of the shared a
     python scripts/bench_extract.py [--frames 81] [--repeats 3] [--tracker color]
 
 Target (issue 3): at most 1.5 s median for 81 frames and up to 64 joints on this 2-core machine.
+The CPU column is the process's CPU time (all threads): on a shared, loaded machine the wall-clock
+total mostly measures the other jobs; the load average is printed with the table.
 """
 
 from __future__ import annotations
@@ -37,13 +39,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=81)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--tracker", default="color")
-    ap.add_argument("--solver", default="skeleton", help="kinematics.solver (configs/kinematics/default.yaml: skeleton)")
+    ap.add_argument(
+        "--solver", default="skeleton", help="kinematics.solver (configs/kinematics/default.yaml: skeleton)"
+    )
     args = ap.parse_args()
     print(f"{args.frames} frames at 832x480, tracker={args.tracker}, solver={args.solver}, median of {args.repeats}\n")
     print(
-        "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s |"
+        "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s | "
+        "CPU median s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for case in CASES:
         name, clip, view, which = case.split(":")
         path = args.assets / f"{name}.glb"
@@ -54,24 +59,28 @@ def main() -> None:
         cond, meta = prepare_conditioning(rc, rig)
         video = render_reference(rig, cond.renderer, rc.video, progress=False)
         cond.renderer.close()
-        totals, parts = [], []
+        totals, parts, cpus = [], [], []
         with tempfile.TemporaryDirectory() as d:
             for _ in range(args.repeats):
                 from animaspark.pipeline import _Timer
 
                 timer = _Timer()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 ex = extract_motion(video.frames, meta, rig, cond.base_local, cond.camera, rc, timer)
                 with timer("export_glb"):
                     export_glb(rig, ex.lift.local, 16.0, Path(d) / "a.glb", nodes=sorted(set(ex.lift.rotated_nodes)
                                | set(ex.lift.nodes.tolist())), translate_nodes=ex.lift.translated_nodes)  # fmt: skip
                 totals.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
                 parts.append(dict(timer.timings))
         med = {k: statistics.median(p[k] for p in parts) for k in parts[0]}
         print(f"| {name} | {clip} | {view} | {len(meta['joints'])} | {med['detect']:.3f} | {med['track']:.3f} | "
               f"{med['kinematics'] + med['lift']:.3f} | {med['export_glb']:.3f} | {statistics.median(totals):.3f} | "
-              f"{min(totals):.3f} |")  # fmt: skip
+              f"{min(totals):.3f} | {statistics.median(cpus):.3f} |")  # fmt: skip
 
 
 if __name__ == "__main__":
     main()
+    import os
+
+    print(f"\nload average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
