@@ -12,7 +12,7 @@ glTF (`export_glb`): the input file's meshes, skins, materials, textures, images
 output has ONE new animation (first in the list), the input's own clips follow only with keep_clips=True.
 A node that is animated and stored as a `matrix` is rewritten as its decomposed TRS (glTF rule). All
 bytes the output uses become the GLB's single BIN buffer (external images are embedded as bufferViews);
-EXT_meshopt_compression fallback buffers (no data) are kept as such. The output holds only what it uses:
+meshopt-compressed views are written decoded (Blender cannot import meshopt). The output holds only what it uses:
 textures its materials name, images those textures name, accessors its meshes, skins and animations
 name, and the bufferViews and bytes behind them; the input's dropped clips, unreferenced data and
 extensions whose references we do not know (warned) are not copied (a model file is untrusted: an
@@ -135,11 +135,6 @@ class _Bin:
         return off
 
 
-def _is_fallback(buf: dict[str, Any]) -> bool:
-    ext = buf.get("extensions", {})
-    return "uri" not in buf and any(bool(ext.get(k, {}).get("fallback")) for k in _MESHOPT)
-
-
 def _mime_of(data: bytes, uri: str) -> str:
     if uri.startswith("data:"):
         head = uri[5:].split(",", 1)[0].split(";", 1)[0]
@@ -159,30 +154,29 @@ def _mime_of(data: bytes, uri: str) -> str:
 
 
 def _write_used_bytes(doc: Any, js: dict[str, Any], out: _Bin) -> None:
-    """The BIN (buffer 0) gets exactly the bytes the remaining bufferViews (and meshopt sources) refer to,
-    and the images that remain are embedded; EXT_meshopt fallback buffers (no data) are kept, remapped.
-    Nothing else of the input's buffers or files is read or copied."""
-    buffers = js.get("buffers", [])
-    remap: dict[int, int] = {}  # fallback buffer -> its new index
-    new_buffers: list[dict[str, Any]] = [{}]
-    for i, buf in enumerate(buffers):
-        if _is_fallback(buf):
-            remap[i] = len(new_buffers)
-            new_buffers.append({k: copy.deepcopy(v) for k, v in buf.items() if k != "uri"})
+    """The BIN (buffer 0) gets exactly the bytes the remaining bufferViews refer to, and the images that
+    remain are embedded. Nothing else of the input's buffers or files is read or copied.
 
-    def move(ref: dict[str, Any], field: str) -> None:
-        i, off, n = ref.get("buffer"), int(ref.get("byteOffset", 0)), int(ref.get("byteLength", 0))
-        if i in remap:
-            ref["buffer"] = remap[i]
-            return
-        ref["buffer"], ref["byteOffset"] = 0, out.add(doc.buffer_range(i, off, n, field))
-
+    EXT/KHR_meshopt_compression views are written decoded (their fallback buffers dropped): Blender's
+    glTF importer (4.5) cannot read meshopt, and the output should open in every client artists use."""
     for vi, view in enumerate(js.get("bufferViews", [])):
-        move(view, f"bufferViews[{vi}]")
-        for key in _MESHOPT:
-            ext = view.get("extensions", {}).get(key)
-            if ext is not None:
-                move(ext, f"bufferViews[{vi}].extensions.{key}")
+        ext = view.get("extensions", {})
+        if any(k in ext for k in _MESHOPT):
+            data = doc.buffer_view(vi, f"bufferViews[{vi}]")
+            for k in _MESHOPT:
+                ext.pop(k, None)
+            if not ext:
+                view.pop("extensions", None)
+        else:
+            data = doc.buffer_range(
+                view.get("buffer"), int(view.get("byteOffset", 0)), int(view.get("byteLength", 0)), f"bufferViews[{vi}]"
+            )
+        view["buffer"], view["byteOffset"], view["byteLength"] = 0, out.add(data), len(data)
+    for key in ("extensionsUsed", "extensionsRequired"):
+        if key in js:
+            js[key] = [e for e in js[key] if e not in _MESHOPT]
+            if not js[key]:
+                del js[key]
     for ii, img in enumerate(js.get("images", [])):
         if "uri" in img and "bufferView" not in img:
             data = doc.image_bytes(ii)
@@ -191,7 +185,7 @@ def _write_used_bytes(doc: Any, js: dict[str, Any], out: _Bin) -> None:
             img["mimeType"] = img.get("mimeType") or _mime_of(data, img["uri"])
             img["bufferView"] = len(views) - 1
             del img["uri"]
-    js["buffers"] = new_buffers  # byteLength of buffer 0 is set when the BIN is complete
+    js["buffers"] = [{}]  # byteLength is set when the BIN is complete
 
 
 def _accessor_refs(js: dict[str, Any], with_animations: bool) -> Iterable[tuple[dict[str, Any], Any]]:

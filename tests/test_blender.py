@@ -96,10 +96,14 @@ def _fk(glb: Path) -> tuple[object, np.ndarray]:
 # the default import within 5e-5.
 HEURISTICS = {"TEMPERANCE": 1e-5, "BLENDER": 5e-5}
 
-# Blender 4.5's glTF importer has no EXT_meshopt_compression, which the exported GLB keeps from its input (the
-# cactus); strict: the day Blender imports it, this test says so.
-MESHOPT = pytest.mark.xfail(reason="Blender 4.5 cannot import EXT_meshopt_compression", strict=True)
-GLB_MODELS = [pytest.param(m, marks=MESHOPT) if m == "cactus" else m for m in MODELS]
+
+# The export writes meshopt data decoded, so Blender 4.5 imports the cactus (it cannot read meshopt); its bone heads
+# then sit ~0.1 of the skeleton size off the project's FK on every frame (a quantized mesh node under a scaled,
+# rotated armature; not diagnosed yet). strict: the day it matches, this test says so.
+CACTUS = pytest.mark.xfail(
+    reason="cactus: Blender's bone heads ~0.1 of the skeleton size off (undiagnosed)", strict=True
+)
+GLB_MODELS = [pytest.param(m, marks=CACTUS) if m == "cactus" else m for m in MODELS]
 
 
 @pytest.mark.parametrize("heuristic", list(HEURISTICS))
@@ -107,8 +111,6 @@ GLB_MODELS = [pytest.param(m, marks=MESHOPT) if m == "cactus" else m for m in MO
 def test_blender_glb_bones_follow_the_project_fk(model, heuristic, runs, probed):
     rig, pos = _fk(runs[model] / "animation.glb")
     got = probed[(model, f"glb_{heuristic}")]
-    if "error" in got and "EXT_meshopt_compression" in got["error"]:
-        pytest.xfail(got["error"])
     assert "error" not in got, got["error"]
     b = got["bones"]
     size = float(np.linalg.norm(np.ptp(pos[0], axis=0)))

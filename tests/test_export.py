@@ -199,8 +199,10 @@ def test_glb_round_trip(name, split_cesium, tmp_path):
     anim = js_out["animations"][0]
     t_acc = js_out["accessors"][anim["samplers"][0]["input"]]
     assert t_acc["min"] == [0.0] and t_acc["max"] == pytest.approx([(FRAMES - 1) / FPS])
-    for key in ("materials", "textures", "samplers", "scenes", "scene", "extensionsUsed", "extensionsRequired"):
+    for key in ("materials", "textures", "samplers", "scenes", "scene"):
         assert js_out.get(key) == js_in.get(key), key
+    for key in ("extensionsUsed", "extensionsRequired"):  # meshopt is written decoded (primitives equal below)
+        assert js_out.get(key) == ([e for e in js_in[key] if "meshopt" not in e] or None if key in js_in else None)
     assert _mesh_sig(js_out) == _mesh_sig(js_in)
     assert _skin_sig(js_out) == _skin_sig(js_in)
     for a, b in zip(rig.primitives, back.primitives, strict=True):
@@ -230,12 +232,13 @@ def test_glb_round_trip(name, split_cesium, tmp_path):
         else:
             assert nb == na, i
     assert "cesium" not in src.name or {0, 1} <= animated
-    # one BIN buffer; meshopt fallback buffers kept as such
-    assert "uri" not in js_out["buffers"][0]
-    fallbacks = [b for b in js_in["buffers"] if "fallback" in json.dumps(b.get("extensions", {}))]
-    assert js_out["buffers"][1:] == fallbacks
-    if src.suffix == ".glb":
-        assert summ["pruned_accessors"] > 0 and out.stat().st_size < src.stat().st_size
+    # one BIN buffer; meshopt views written decoded (Blender cannot import meshopt), fallbacks dropped
+    assert len(js_out["buffers"]) == 1 and "uri" not in js_out["buffers"][0]
+    assert not {"EXT_meshopt_compression", "KHR_meshopt_compression"} & set(js_out.get("extensionsUsed", []))
+    assert "meshopt" not in json.dumps(js_out.get("bufferViews", []))
+    if src.suffix == ".glb":  # dropped clips make the file smaller, unless meshopt data was decoded
+        assert summ["pruned_accessors"] > 0
+        assert "meshopt" in src.name or out.stat().st_size < src.stat().st_size
 
     # --- no validator error the input did not already have
     new = new_validator_errors(out, src)
