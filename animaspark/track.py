@@ -327,7 +327,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             found = seen0 & ok
             cen = np.where(found[:, None], pos, np.nan)
         elif parents is not None:
-            refused += _identity_check(found, cen, pred, pos, parents, order, bone0, radius, queries)
+            refused += _identity_check(found, cen, pred, pos, parents, bone0, radius, queries)
         for j in order:
             if found[j]:
                 if t > 0 and lost[j] == 0:
@@ -408,22 +408,20 @@ def _kin(parents: np.ndarray | None, N: int) -> np.ndarray:
     return np.eye(N, dtype=bool) | up | up.T
 
 
-def _identity_check(found: np.ndarray, cen: np.ndarray, pred: np.ndarray, pos: np.ndarray, parents: np.ndarray,
-                    order: list[int], bone0: np.ndarray, radius: float, base: np.ndarray) -> int:  # fmt: skip
+def _identity_check(found: np.ndarray, cen: np.ndarray, pred: np.ndarray, pos: np.ndarray, parents: np.ndarray, bone0: np.ndarray,
+                    radius: float, base: np.ndarray) -> int:  # fmt: skip
     """Identity against the skeleton (in place on `found`): a disk the joint's own bone cannot reach
     from its parent (farther than twice the base bone plus six radii: foreshortening only shortens
     a bone, a bone along the view axis may unfold), or a disk another found joint sits on (two disks
     of similar colour: the one farther from its prediction yields; not two drawn at one place in
     frame 0, `base`) is not this joint. Returns the number refused."""
-    n = 0
-    for j in order:
-        p = parents[j]
-        if not found[j] or p < 0:
-            continue
-        ref = cen[p] if found[p] else pos[p]
-        if np.all(np.isfinite(ref)) and np.linalg.norm(cen[j] - ref) > 2.0 * bone0[j] + 6.0 * radius:
-            found[j] = False
-            n += 1
+    has = found & (parents >= 0)
+    pp = np.where(parents >= 0, parents, 0)
+    ref = np.where(found[pp, None], cen[pp], pos[pp])
+    with np.errstate(invalid="ignore"):
+        far = has & (np.linalg.norm(cen - ref, axis=1) > 2.0 * bone0 + 6.0 * radius)  # NaN: no reference
+    found &= ~far
+    n = int(far.sum())
     idx = np.flatnonzero(found)
     if len(idx) > 1:
         c = cen[idx]
