@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -83,16 +84,32 @@ def main() -> None:
     rows: list[dict] = []
     failed: list[str] = []
     t0 = time.perf_counter()
+    partial = None
+    if args.out is not None:  # every finished case's rows at once: a long run stopped early keeps them
+        args.out.mkdir(parents=True, exist_ok=True)
+        partial = open(args.out / "partial.jsonl", "w")
+    results = []
+
+    def done(res: tuple[str, list[dict], str]) -> None:
+        results.append(res)
+        print(f"done {res[0]} ({len(results)}/{len(jobs)}, {time.perf_counter() - t0:.0f} s)", file=sys.stderr,
+              flush=True)  # fmt: skip
+        if partial is not None:
+            for row in res[1]:
+                partial.write(json.dumps(row) + "\n")
+            partial.flush()
+
     if args.jobs > 1:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
-            results = list(ex.map(_one, jobs))
+            for fut in as_completed([ex.submit(_one, j) for j in jobs]):
+                done(fut.result())
     else:
-        results = []
         for j in jobs:
-            results.append(_one(j))
-            print(f"done {results[-1][0]} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+            done(_one(j))
+    if partial is not None:
+        partial.close()
     order = {c.name: i for i, c in enumerate(cases)}
     for name, r, err in sorted(results, key=lambda x: order[x[0]]):
         rows += r
