@@ -405,13 +405,11 @@ def build_tiny_tokenizer():
                                    model_max_length=512)  # fmt: skip
 
 
-def build_tiny_pipeline(kind: str = "ti2v", seed: int = 0, shift: float = 5.0, **transformer: Any):
+def build_tiny_pipeline(kind: str = "ti2v", seed: int = 0, shift: float = 5.0):
     """A random-weight WanImageToVideoPipeline with the real layout, built offline in well under a second.
 
     ti2v: one transformer, 48-channel latents, `expand_timesteps`, residual VAE with patch 2 (spatial stride 16).
-    a14b: transformer + transformer_2 (36 channels in: noisy 16 + mask 4 + image 16), boundary_ratio 0.9.
-    `transformer`: WanTransformer3DModel arguments over the tiny ones (num_attention_heads, attention_head_dim,
-    ffn_dim, num_layers), for a tiny model wide enough to carry its whole patch (the default 24 is not)."""
+    a14b: transformer + transformer_2 (36 channels in: noisy 16 + mask 4 + image 16), boundary_ratio 0.9."""
     import torch
     from diffusers import (
         AutoencoderKLWan,
@@ -432,7 +430,6 @@ def build_tiny_pipeline(kind: str = "ti2v", seed: int = 0, shift: float = 5.0, *
         dims = dict(patch_size=(1, 2, 2), num_attention_heads=2, attention_head_dim=12, text_dim=32, freq_dim=256,
                     ffn_dim=32, num_layers=2, cross_attn_norm=True, qk_norm="rms_norm_across_heads",
                     rope_max_seq_len=32)  # fmt: skip
-        dims.update(transformer)  # e.g. wider heads for a model that can see its whole input (tests)
         vae_dims = dict(base_dim=3, dim_mult=[1, 1, 1, 1], num_res_blocks=1, temperal_downsample=[False, True, True])
         if kind == "a14b":
             vae = AutoencoderKLWan(z_dim=16, **vae_dims)
