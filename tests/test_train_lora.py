@@ -479,3 +479,22 @@ def test_validation_placement_offloads_only_around_itself():
     assert pipe.transformer_2.training and all(p.device == dev for p in pipe.transformer_2.parameters())
     now = [p for p in pipe.transformer_2.parameters() if p.requires_grad]
     assert all(a is b for a, b in zip(now, opt.param_groups[0]["params"]))
+
+
+def test_fps_resampling_and_auto_frame_buckets():
+    """A 24 fps clip of 121 frames is 81 frames at 16 fps (the A14B's rate) covering the same 5 s; a 16 fps clip
+    of 17 frames fills 25 at 24 fps (frames repeated); data.frames=[] takes the variant's count, or the longest
+    4k + 1 a shorter clip fills."""
+    from animaspark.train import TrainConfig, _bucket, resample_indices
+
+    idx = resample_indices(121, 24.0, 16.0)
+    assert len(idx) == 81 and list(idx[:4]) == [0, 2, 3, 4] and idx[-1] == 120
+    up = resample_indices(17, 16.0, 24.0)
+    assert len(up) == 25 and up[-1] == 16 and len(set(up.tolist())) == 17
+    assert list(resample_indices(9, 16.0, 16.0)) == list(range(9))
+    tc = TrainConfig(variant="wan22_ti2v_5b")
+    tc.data.sizes = [[1280, 704]]
+    assert _bucket(tc, 832, 480, 121) == (1280, 704, 121)
+    assert _bucket(tc, 832, 480, 200) == (1280, 704, 121)
+    assert _bucket(tc, 832, 480, 27) == (1280, 704, 25)
+    assert _bucket(tc, 832, 480, 4) is None
