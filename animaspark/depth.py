@@ -235,7 +235,10 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
         r = ratio[valid[:, j], j]
         dj = max(drift[j], level)
         nz = max(dj, noise[j])
-        if st[j] and len(r) and np.std(r) < rule.k_noise * noise[j]:
+        if not np.isfinite(noise[j]):
+            st[j] = False
+            planar[j] = "its tracks are too noisy"
+        elif st[j] and len(r) and np.std(r) < rule.k_noise * noise[j]:
             st[j] = False  # a translation would only follow the tracking noise
             planar[j] = "its length varies in the rig's clips, here within the tracking noise"
         elif st[j]:

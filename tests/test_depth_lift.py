@@ -149,8 +149,9 @@ def test_disk_drawn_in_front_gives_the_sign(tilt1):
     covered[np.flatnonzero(overlap), far[overlap]] = True
     assert overlap[-1] and not overlap[0]
     for mode in ("depth", "auto"):
-        res = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, LiftConfig(mode=mode), kin.bone, positions_px=px,
-                   covered=covered, radius_px=radius)  # fmt: skip
+        cfg = LiftConfig(mode=mode, depth_order=True)
+        res = lift(rig, base, cam, idx, par, kin.phi, kin.root_px, cfg, kin.bone, positions_px=px, covered=covered,
+                   radius_px=radius)  # fmt: skip
         rec = rig.joint_positions(rig.world(res.local))[:, idx]
         L = np.linalg.norm(gt[0, c] - gt[0, j])
         tilt = np.arcsin(np.clip((rec[:, c] - rec[:, j]) @ n / L, -1, 1))

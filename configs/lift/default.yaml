@@ -18,3 +18,5 @@ k_noise: 2.0        # auto: noise = max(tracking noise, drift: how far image len
 stretch: 0.06       # auto: image length above (1 + stretch) x 3D length somewhere: not rigid
 drift_share: 0.5    # auto, the safety rule: drift > drift_share x the foreshortening read: planar
 noise_px: 0.2       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts)
+max_noise_px: 2.0   # auto: joints tracked noisier than this (pixels) carry no depth and no translation
+depth_order: false  # use the tracker's covered disks as depth-order hints for the sign (off: colour drift fakes them)
