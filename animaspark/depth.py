@@ -197,6 +197,18 @@ def track_noise_px(px: np.ndarray, floor: float = 0.0) -> np.ndarray:
     return np.maximum(np.nan_to_num(mad), floor)
 
 
+def _p90(a: np.ndarray) -> np.ndarray:
+    """Column-wise 90th percentile of (T, K) ignoring NaN (linear interpolation, as np.percentile);
+    every column has a finite value. One sort instead of nanpercentile's loop over columns."""
+    srt = np.sort(a, axis=0)  # NaN last
+    k = np.isfinite(a).sum(0)
+    pos = 0.9 * (k - 1)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, k - 1)
+    cols = np.arange(a.shape[1])
+    return srt[lo, cols] + (pos - lo) * (srt[hi, cols] - srt[lo, cols])
+
+
 def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: float,
                 rule: AutoRule | None = None, valid: np.ndarray | None = None,
                 stretchy: np.ndarray | None = None, noise: np.ndarray | None = None,
@@ -223,8 +235,8 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
     short = np.zeros(J)
     if has.any():
         rv = np.where(valid[:, has], ratio[:, has], np.nan)
-        drift[has] = np.nanpercentile(np.maximum(rv - 1.0, 0.0), 90, axis=0)
-        short[has] = np.nanpercentile(np.abs(rv - ratio0[has]), 90, axis=0)
+        drift[has] = _p90(np.maximum(rv - 1.0, 0.0))
+        short[has] = _p90(np.abs(rv - ratio0[has]))
     # only bones near full length in the base pose can show drift above it: their median is the
     # video's drift level, the least assumed for every bone (a video model drifts them all)
     seen = (parents >= 0) & (ratio0 > 0.95) & (length / alpha >= rule.min_px) & ~st & ~loose
