@@ -415,9 +415,9 @@ def _identity_check(found: np.ndarray, cen: np.ndarray, pred: np.ndarray, pos: n
     a bone, a bone along the view axis may unfold), or a disk another found joint sits on (two disks
     of similar colour: the one farther from its prediction yields; not two drawn at one place in
     frame 0, `base`) is not this joint. Returns the number refused."""
-    has = found & (parents >= 0)
     pp = np.where(parents >= 0, parents, 0)
-    ref = np.where(found[pp, None], cen[pp], pos[pp])
+    has = found & (parents >= 0) & found[pp]  # against a parent seen in this frame (an estimate may be off)
+    ref = cen[pp]
     with np.errstate(invalid="ignore"):
         far = has & (np.linalg.norm(cen - ref, axis=1) > 2.0 * bone0 + 6.0 * radius)  # NaN: no reference
     found &= ~far
