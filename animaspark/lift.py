@@ -71,7 +71,9 @@ class LiftConfig:
     stretch: float = 0.06  # auto: image length above (1 + stretch) x the 3D length: not rigid
     drift_share: float = 0.5  # auto: the safety rule (depth.AutoRule)
     noise_px: float = 0.2  # auto: the least tracking noise assumed per joint (pixels)
-    max_noise_px: float = 2.0  # auto: joints noisier than this carry no depth and no translation
+    # auto: joints noisier than this (pixels) carry no depth and no translation; 0: off (the default:
+    # the noise estimate also sees fast motion, and the benchmark lost more than it gained with it)
+    max_noise_px: float = 0.0
     # the tracker's covered samples as depth-order hints for the sign (lift(covered=...)); off by
     # default: in colour-drifted video a tracker also marks disks it lost as covered
     depth_order: bool = False
@@ -283,8 +285,9 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         rs = dp.rig_stretch(rig, joints, parents) if rig.clips else np.zeros(J)
         st, loose = rs > cfg.translate_stretch, rs > cfg.rig_stretch
         r0 = np.linalg.norm(b0 - (b0 @ n_axis)[:, None] * n_axis, axis=-1) / np.maximum(length, 1e-12)
-        noisy = (sig > cfg.max_noise_px) | (sig[par] > cfg.max_noise_px)  # J: either end too noisy
-        noise = np.where(noisy & (parents >= 0), np.inf, noise)
+        if cfg.max_noise_px > 0:
+            noisy = (sig > cfg.max_noise_px) | (sig[par] > cfg.max_noise_px)  # J: either end too noisy
+            noise = np.where(noisy & (parents >= 0), np.inf, noise)
         ch = dp.auto_choice(uv, length, parents, camera.alpha, cfg.rule(), valid, st, noise, r0, loose)
         w, stretchy = np.where(guess, 0.0, ch.weight), ch.stretchy
         info["sign_guess_share"] = float((guess & (ch.weight > 0)).mean())

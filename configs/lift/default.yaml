@@ -8,7 +8,7 @@ branch_offsets: true
 # foreshortening (image length vs 3D length, sign by continuity from the base pose) | auto: depth
 # only where a rigid bone, long in pixels, is clearly foreshortened; planar elsewhere; bones whose
 # length varies move by translation (animaspark/lift.py, animaspark/depth.py)
-mode: planar
+mode: auto
 # auto: bones whose 3D length varies by more than this share over the rig's own clips are not rigid
 rig_stretch: 0.005
 translate_stretch: 0.05  # auto: ... and by more than this: the bone moves by translation (IK targets, bobbing hips)
@@ -18,5 +18,5 @@ k_noise: 2.0        # auto: noise = max(tracking noise, drift: how far image len
 stretch: 0.06       # auto: image length above (1 + stretch) x 3D length somewhere: not rigid
 drift_share: 0.5    # auto, the safety rule: drift > drift_share x the foreshortening read: planar
 noise_px: 0.2       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts)
-max_noise_px: 2.0   # auto: joints tracked noisier than this (pixels) carry no depth and no translation
+max_noise_px: 0.0   # auto: joints tracked noisier than this (pixels) carry no depth nor translation (0: off)
 depth_order: false  # use the tracker's covered disks as depth-order hints for the sign (off: colour drift fakes them)
