@@ -245,7 +245,7 @@ def run_case(case: Case, rungs: list[str], trackers: list[str], frames: int = 49
     from .pipeline import extract_motion
     from .rig import load_rig
     from .track import TrackerConfig, Tracks
-    from .video import clip_times
+    from .video import VideoConfig, clip_times
 
     ref = reference_case(case, frames, fps, cache)
     rig = load_rig(case.asset)
@@ -280,6 +280,7 @@ def run_case(case: Case, rungs: list[str], trackers: list[str], frames: int = 49
         for tr in trackers:
             rc = run_config(
                 case,
+                video=VideoConfig(backend="reference", clip=case.clip),  # what the lift must not read
                 tracker=TrackerConfig(name="color" if tr == "gt" else tr),
                 kinematics=KinematicsConfig(**kin_kw),
                 lift=lift,

@@ -272,17 +272,19 @@ def auto_choice(uv: np.ndarray, length: np.ndarray, parents: np.ndarray, alpha: 
     return AutoChoice(w, ratio, planar, st, drift, short, level)
 
 
-def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 8) -> np.ndarray:
+def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 8, exclude: str = "") -> np.ndarray:
     """(J,): how much each drawn bone's 3D length varies over the rig's own clips ((max - min) / mean):
     translation or scale channels, IK targets parented to the root, stretchy rigs. Cached on the rig
-    (a property of the file, the same for every video of it)."""
-    key = (np.asarray(joints).tobytes(), np.asarray(parents).tobytes(), samples)
+    (a property of the file, the same for every video of it). exclude: the clip a reference video was
+    rendered from (full or short name): nothing after the video may read the motion it shows."""
+    skip = rig.find_clip(exclude).name if exclude else None
+    key = (np.asarray(joints).tobytes(), np.asarray(parents).tobytes(), samples, skip)
     cache = rig.__dict__.setdefault("_bone_stretch", {})
     if key in cache:
         return cache[key].copy()
     out = np.zeros(len(joints))
     P = np.maximum(parents, 0)
-    for c in rig.clips:
+    for c in (c for c in rig.clips if c.name != skip):
         t = np.linspace(c.start, c.end, samples)
         pos = rig.joint_positions(rig.world(rig.clip_local(c, t)))[:, joints]
         ln = np.linalg.norm(pos - pos[:, P], axis=-1)

@@ -117,14 +117,16 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
          phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig | None = None,
          bone: np.ndarray | None = None, positions_px: np.ndarray | None = None,
          valid: np.ndarray | None = None, names: list[str] | None = None,
-         covered: np.ndarray | None = None, radius_px: float = 0.0) -> LiftResult:  # fmt: skip
+         covered: np.ndarray | None = None, radius_px: float = 0.0, exclude_clip: str = "") -> LiftResult:  # fmt: skip
     """See the module docstring. joints: (J,) rig joint indices of the drawn skeleton, parents (J,);
     bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets; positions_px
     (T, J, 2): the measured 2D joints in pixels (x right, y down; `measured_positions`), needed by
     modes depth and auto; valid (T, J): samples that were measured (auto's evidence); names: joint
     names for the report; covered (T, J): samples the tracker saw covered by another disk (its
     `estimated`), with radius_px the disks' radius: where a bone's two disks overlap and one covers
-    the other, the covered end is the farther (the renderer draws far-to-near), a hint for the sign."""
+    the other, the covered end is the farther (the renderer draws far-to-near), a hint for the sign.
+    exclude_clip: the rig clip a reference video was rendered from; auto's table of the bones the rig's
+    clips stretch leaves it out (nothing after the video may read the motion the video shows)."""
     cfg = cfg or LiftConfig()
     if cfg.mode not in LIFT_MODES:
         raise AnimaSparkError("config", "lift.mode", f"expected one of {', '.join(LIFT_MODES)}, got {cfg.mode!r}")
@@ -135,7 +137,7 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
     if positions_px is None:
         raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
     return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names,
-                       covered, radius_px)  # fmt: skip
+                       covered, radius_px, exclude_clip)  # fmt: skip
 
 
 def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
@@ -248,7 +250,7 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
 def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
                 valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
-                radius_px: float = 0.0) -> LiftResult:  # fmt: skip
+                radius_px: float = 0.0, exclude_clip: str = "") -> LiftResult:  # fmt: skip
     T, J = phi.shape
     names = names or [str(j) for j in range(J)]
     n_axis = np.cross(camera.right, camera.up)
@@ -282,7 +284,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
         stretchy = np.zeros(J, bool)
     else:
-        rs = dp.rig_stretch(rig, joints, parents) if rig.clips else np.zeros(J)
+        rs = dp.rig_stretch(rig, joints, parents, exclude=exclude_clip) if rig.clips else np.zeros(J)
         st, loose = rs > cfg.translate_stretch, rs > cfg.rig_stretch
         r0 = np.linalg.norm(b0 - (b0 @ n_axis)[:, None] * n_axis, axis=-1) / np.maximum(length, 1e-12)
         if cfg.max_noise_px > 0:
@@ -392,7 +394,7 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
             return 1.0 - mpjpe(x, gt, ctx.diag) / frozen if frozen > 0 else float("nan")
 
         n = np.cross(cam.right, cam.up)
-        rs = dp.rig_stretch(rig, ctx.joints[keep], sub)
+        rs = dp.rig_stretch(rig, ctx.joints[keep], sub, exclude=ctx.case.clip)
         st, loose = rs > base_cfg.translate_stretch, rs > base_cfg.rig_stretch
         out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st, loose))}
         tr, kin = ex.tracks, ex.kin
@@ -401,7 +403,7 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
             t0 = time.perf_counter()
             res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),
                        kin.bone, positions_px=pos, valid=tr.visibility, covered=tr.estimated,
-                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]))  # fmt: skip
+                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]), exclude_clip=ctx.case.clip)  # fmt: skip
             out[f"lift_{m}_s"] = time.perf_counter() - t0
             out[f"recovery_{m}"] = rec(rig.joint_positions(rig.world(res.local))[:, ctx.joints][:, keep])
             if m == "auto":

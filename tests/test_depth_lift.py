@@ -311,3 +311,22 @@ def test_pipeline_auto_writes_its_report(tmp_path):
     r = run_cli(["model=rigged_simple", "video=reference", "video.clip=Anim_0_Armature", "video.num_frames=9",
                  "lift.mode=sideways", "stage=lift", f"hydra.run.dir={tmp_path / 'bad'}"])  # fmt: skip
     assert r.returncode == 2 and "lift.mode" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_rig_stretch_leaves_out_the_clip_the_video_shows():
+    """Nothing after the video may read the clip a reference video was rendered from: the table of bones
+    the rig's clips stretch is built from the other clips only."""
+    rig, idx, par, _ = _setup()
+    per_clip = {}
+    P = np.maximum(par, 0)
+    for c in rig.clips:
+        pos = rig.joint_positions(rig.world(rig.clip_local(c, np.linspace(c.start, c.end, 8))))[:, idx]
+        ln = np.linalg.norm(pos - pos[:, P], axis=-1)
+        s = np.ptp(ln, axis=0) / np.maximum(ln.mean(0), 1e-12)
+        s[par < 0] = 0.0
+        per_clip[c.name] = s
+    for name in per_clip:
+        others = [v for k, v in per_clip.items() if k != name]
+        want = np.max(others, axis=0) if others else np.zeros(len(idx))
+        np.testing.assert_allclose(dp.rig_stretch(rig, idx, par, exclude=name), want, atol=1e-12)
+    np.testing.assert_allclose(dp.rig_stretch(rig, idx, par), np.max(list(per_clip.values()), axis=0), atol=1e-12)
