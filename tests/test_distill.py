@@ -1,6 +1,7 @@
 """The distillation loop as users run it: data_curation/curate.py with its defaults (the 5B student: 121 frames at
 24 fps) writes a manifest; the README's GPU training commands plan from it (train.dry_run, both real variants) and a
-real-variant layout trains on it in the variant's own bucket."""
+real-variant layout trains on it in the variant's own bucket; a closed loop (train on the curated clip, sample with its
+image, prompt and seed) lands near the clip's latents in both layouts."""
 
 from __future__ import annotations
 
@@ -97,3 +98,104 @@ def test_curated_clip_trains_in_the_real_variants_bucket(curated, tmp_path):
 
         cached = [load_file(str(p))["x0"] for p in (tmp_path / "cache").glob("*.safetensors")]
         assert any(x.shape[1] == (frames - 1) // 4 + 1 for x in cached), [x.shape for x in cached]
+
+
+def closed_loop_pipeline(kind: str):
+    """The tiny pipeline of `kind` with transformers wide enough to carry their input patch (width 96 >= 2x the
+    patch's values), so a few hundred LoRA steps can memorise one clip. The default tiny transformer (width 24
+    against 192 values per 5B-layout patch) cannot represent the denoiser, so it proves nothing beyond step 0.
+    ti2v: latents 12 channels (the pipeline's per-token timesteps assume patch (1, 2, 2): 48 values);
+    a14b: patch (1, 1, 1) (36 values: noisy 16 + mask 4 + image 16). Layout, VAE strides, scheduler and expert
+    boundary stay the tiny pipeline's."""
+    import torch
+    from diffusers import AutoencoderKLWan, WanTransformer3DModel
+
+    from animaspark.wan import build_tiny_pipeline
+
+    pipe = build_tiny_pipeline(kind)
+    rng_state = torch.random.get_rng_state()
+    torch.manual_seed(0)
+    try:
+        over = dict(num_attention_heads=4, attention_head_dim=24, ffn_dim=96)
+        if kind == "ti2v":
+            z = 12
+            vae = {k: v for k, v in pipe.vae.config.items() if not k.startswith("_")}
+            pipe.register_modules(vae=AutoencoderKLWan(**dict(vae, z_dim=z, latents_mean=[0.0] * z,
+                                                              latents_std=[1.0] * z)).eval())  # fmt: skip
+            over.update(in_channels=z, out_channels=z)
+        else:
+            over.update(patch_size=(1, 1, 1))
+        for name in ("transformer", "transformer_2"):
+            if getattr(pipe, name, None) is not None:
+                c = {k: v for k, v in getattr(pipe, name).config.items() if not k.startswith("_")}
+                pipe.register_modules(**{name: WanTransformer3DModel(**dict(c, **over)).eval()})
+    finally:
+        torch.random.set_rng_state(rng_state)
+    return pipe
+
+
+@pytest.fixture
+def one_thread():
+    """Tensors of a few hundred values: a second thread only spins (measured: 11 s CPU per layout with one thread,
+    65-110 s with two on a shared machine)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.parametrize("kind", ["ti2v", "a14b"])
+def test_closed_loop_trained_lora_samples_toward_its_clip(curated, tmp_path, kind, one_thread):
+    """train_lora's run_training on the one curated clip (300 LoRA steps, 32x32, 5 frames), then the pipeline
+    samples with the clip's image, prompt and seed (output_type="latent"): the sampled latents must be at least 2x
+    closer (MSE) to the clip's cached VAE latents than the untrained model's. Training and sampling must agree on
+    the flow-matching target, timestep scale, first-frame conditioning (5B) and expert split (A14B)."""
+    import torch
+    from PIL import Image
+    from safetensors.torch import load_file
+
+    from animaspark.io import read_png
+    from animaspark.manifest import read_manifest
+    from animaspark.train import run_training
+    from animaspark.wan import letterbox, load_pipeline, preset
+
+    variant = {"ti2v": "wan22_ti2v_5b", "a14b": "wan22_i2v_a14b"}[kind]
+    folder = tmp_path / "model"
+    closed_loop_pipeline(kind).save_pretrained(folder)
+    size, frames = 32, 5
+    cfg = compose([f"variant={variant}", f"weights={folder}", f"data.manifest={curated}", f"data.sizes=[[{size},{size}]]",
+                   f"data.frames=[{frames}]", f"data.cache_dir={tmp_path / 'cache'}", "log.wandb=false",
+                   "train.max_steps=300", "train.checkpoint_every=0", "train.log_every=50",
+                   "train.gradient_checkpointing=false", "train.experts=both", "lora.rank=64", "lora.alpha=64",
+                   "lora.target_modules=[to_q,to_k,to_v,to_out.0,proj_out]", "optim.lr=3e-3", "optim.weight_decay=0",
+                   "schedule.warmup_steps=0"], config_name="train_lora")  # fmt: skip
+    cfg.pop("hydra", None)
+    run = tmp_path / "run"
+    res = run_training(cfg, run)
+    assert res["clips"] == 1
+    (cache,) = Path(res["cache_dir"]).glob("*.safetensors")
+    x0 = load_file(str(cache))["x0"][None]  # 1 C T h w, the training target's clean latents
+
+    clip = read_manifest(curated)[0]
+    image = Image.fromarray(letterbox(read_png(clip.image)[..., :3], size, size)[0])
+    small = dict(device="cpu", cpu_offload=False, weights=str(folder), dtype="float32")
+    loras = [str(run / "lora")] + ([str(run / "lora_low")] if kind == "a14b" else [])
+
+    def sample(lora: list[str]) -> torch.Tensor:
+        vc = preset(variant, lora=lora, **small)
+        pipe = load_pipeline(vc, use_cache=False)
+        assert pipe.scheduler.config.shift == cfg["objective"]["shift"]  # the schedule the training sampled from
+        pipe.set_progress_bar_config(disable=True)
+        extra = {"guidance_scale_2": 1.0} if kind == "a14b" else {}
+        out = pipe(image=image, prompt=vc.prompt_template.replace("{prompt}", clip.prompt), negative_prompt=None,
+                   height=size, width=size, num_frames=frames, num_inference_steps=10, guidance_scale=1.0,
+                   generator=torch.Generator("cpu").manual_seed(0), output_type="latent", **extra)  # fmt: skip
+        return out.frames.float()
+
+    untrained, trained = sample([]), sample(loras)
+    assert trained.shape == x0.shape
+    d0, d1 = float(((untrained - x0) ** 2).mean()), float(((trained - x0) ** 2).mean())
+    print(f"closed loop {kind}: trained MSE {d1:.4f}, untrained {d0:.4f}, ratio {d1 / d0:.3f}")
+    assert d1 / d0 <= 0.5, f"{kind}: trained MSE {d1:.4f} vs untrained {d0:.4f} (ratio {d1 / d0:.2f})"
