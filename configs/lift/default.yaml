@@ -8,7 +8,10 @@ branch_offsets: true
 # foreshortening (image length vs 3D length, sign by continuity from the base pose) | auto: depth
 # only where a rigid bone, long in pixels, is clearly foreshortened; planar elsewhere; bones whose
 # length varies move by translation (animaspark/lift.py, animaspark/depth.py)
-mode: auto
+# planar is the default: on the wide round trip (84 clips, skeleton solver) auto recovers less than planar
+# once it may not read the clip the video shows (clean, colour tracker: 0.642 vs 0.731; perfect tracker:
+# 0.676 vs 0.762). Its earlier gain came from the evaluated clip's own bone lengths. See README.
+mode: planar
 # auto: bones whose 3D length varies by more than this share over the rig's own clips are not rigid
 rig_stretch: 0.005
 translate_stretch: 0.05  # auto: ... and by more than this: the bone moves by translation (IK targets, bobbing hips)
