@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .kinematics import topological
+
 TIE = 6.0
 
 
@@ -132,16 +134,6 @@ def chain(root: np.ndarray, bones: np.ndarray, parents: np.ndarray) -> np.ndarra
         if p >= 0:
             out[:, j] = out[:, p] + bones[:, j]
     return out
-
-
-def topological(parents: np.ndarray) -> list[int]:
-    depth = np.zeros(len(parents), dtype=int)
-    for j in range(len(parents)):
-        p = parents[j]
-        while p >= 0:
-            depth[j] += 1
-            p = parents[p]
-    return [int(j) for j in np.argsort(depth, kind="stable")]
 
 
 @dataclass

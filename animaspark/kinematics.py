@@ -240,7 +240,7 @@ def _solve_direct(tracks: np.ndarray, visible: np.ndarray, base_px: np.ndarray, 
     _unwrap_fill(bone)
     # joints without usable bones inherit their parent's world angle (local angle 0)
     phi = phi_own.copy()
-    order = _topological(parents)
+    order = topological(parents)
     for j in order:
         if np.all(np.isnan(phi[:, j])):
             p = parents[j]
@@ -283,15 +283,15 @@ def _unwrap_fill(a: np.ndarray) -> np.ndarray:
     return unmeasured
 
 
-def _topological(parents: np.ndarray) -> list[int]:
+def topological(parents: np.ndarray) -> list[int]:
+    """Joint indices ordered parents first (by depth in the tree; stable within a depth)."""
     depth = np.zeros(len(parents), dtype=int)
     for j in range(len(parents)):
-        p, d = parents[j], 0
+        p = parents[j]
         while p >= 0:
-            d += 1
+            depth[j] += 1
             p = parents[p]
-        depth[j] = d
-    return list(np.argsort(depth, kind="stable"))
+    return [int(j) for j in np.argsort(depth, kind="stable")]
 
 
 def rotation_matrices_2d(kin: Kinematics2D, alpha: float) -> np.ndarray:

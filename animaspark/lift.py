@@ -46,6 +46,7 @@ import numpy as np
 from . import depth as dp
 from .camera import Camera
 from .errors import AnimaSparkError
+from .kinematics import topological
 from .rig import Rig
 from .transforms import axis_angle_to_mat, rotation_part
 
@@ -316,7 +317,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     Rn = axis_angle_to_mat(np.broadcast_to(n_axis, (T, J, 3)), phi)  # T J 3 3: the planar lift's
     Q = np.zeros((T, J, 3, 3))
     kept = np.zeros((T, J), bool)  # the planar lift's rotation, exactly
-    for j in dp.topological(parents):
+    for j in topological(parents):
         p = parents[j]
         Qp = Q[:, p] if p >= 0 else np.broadcast_to(np.eye(3), (T, 3, 3))
         kp = kept[:, p] if p >= 0 else np.ones(T, bool)

@@ -30,6 +30,7 @@ from scipy.ndimage import find_objects
 
 from .detect import apply_color_map, calibrate_colors, fit_color_map, refine_center
 from .errors import AnimaSparkError
+from .kinematics import topological
 
 
 @dataclass
@@ -199,7 +200,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     occ = -np.ones(N, dtype=np.int64)  # the seen joint whose disk covers a hidden one
     occ_off = np.zeros((N, 2))
     near = _kin(parents, N) & _colocated(queries, radius)
-    order = _topological(parents) if parents is not None else list(range(N))
+    order = topological(parents) if parents is not None else list(range(N))
     area0 = np.full(N, np.pi * radius * radius)  # recalibrated on frame 0 below
     R0 = int(np.ceil(cfg.search_radius * radius))
     partial_refined = reacquired = 0
@@ -381,16 +382,6 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             "disk_area_px": float(area0[0]) if N else 0.0, "recolored": recolored, "identity_refused": refused,
             "chain_prior": bool(chain)}  # fmt: skip
     return Tracks(tracks, vis, conf, "color", info, est)
-
-
-def _topological(parents: np.ndarray) -> list[int]:
-    depth = np.zeros(len(parents), dtype=int)
-    for j in range(len(parents)):
-        p = parents[j]
-        while p >= 0:
-            depth[j] += 1
-            p = parents[p]
-    return [int(j) for j in np.argsort(depth, kind="stable")]
 
 
 def _kin(parents: np.ndarray | None, N: int) -> np.ndarray:
