@@ -80,9 +80,12 @@ def calibrate_colors(image: np.ndarray, colors: np.ndarray, seeds: np.ndarray, r
     A = fit_color_map(X, Y)
     # the frame shows the known colours (a clean render): keep them exactly, a fitted map would only
     # add its own error to the colours of the joints frame 0 does not show
+    # (a fifth of the seeds showing their colour exactly says so too: on a rig whose disks mostly cover
+    # each other, e.g. the cactus seen from the side, the median seed shows another joint's colour)
+    dist = np.linalg.norm(X - Y, axis=1)[: len(src)]
     before = float(np.median(np.linalg.norm(X - Y, axis=1)))
     after = float(np.median(np.linalg.norm(apply_color_map(X, A) - Y, axis=1)))
-    if before < 0.03 or after > 0.8 * before:
+    if before < 0.03 or (dist < 0.03).mean() >= 0.2 or after > 0.8 * before:
         return colors.astype(np.float64).copy(), _IDENT.copy()
     return apply_color_map(colors, A), A
 
