@@ -57,6 +57,9 @@ function start(opts) {
 
   const frameOf = (t) => Math.min(opts.frames - 1, Math.max(0, Math.round(t * opts.fps)));
   const videoUsable = () => video && video.readyState >= 2 && !video.error;
+  // a seek needs only the metadata: while a previous seek is still loading, readyState drops below 2, and a
+  // slider move in that moment must still reach the video
+  const videoSeekable = () => video && video.readyState >= 1 && !video.error;
 
   function setTime(t, fromVideo) {
     t = Math.min(Math.max(t, 0), duration);
@@ -65,7 +68,7 @@ function start(opts) {
     const k = frameOf(t);
     slider.value = String(k);
     label.textContent = `frame ${k} / ${opts.frames - 1}  (t = ${t.toFixed(3)} s)`;
-    if (!fromVideo && videoUsable() && Math.abs(video.currentTime - t) > 0.5 / opts.fps) video.currentTime = t;
+    if (!fromVideo && videoSeekable() && Math.abs(video.currentTime - t) > 0.5 / opts.fps) video.currentTime = t;
   }
 
   function setPlaying(on) {
