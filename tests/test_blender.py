@@ -16,10 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
+from animaspark.export import export_glb
+from animaspark.gltf import load_document
 from animaspark.render import drawn_joints
 from animaspark.rig import load_rig
-from tests.conftest import REPO, run_cli
+from tests.conftest import REPO, asset, run_cli
+from tests.gltf_factory import make_rig_gltf
 
 BLENDER_PY = Path(os.environ.get("ANIMASPARK_BLENDER_PYTHON") or REPO / ".venv-blender" / "bin" / "python")
 PROBE = REPO / "tests" / "blender_probe.py"
@@ -58,13 +62,14 @@ def runs(tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def probed(runs, tmp_path_factory) -> dict[tuple[str, str], dict]:
-    """Blender's bone heads for every run's GLB (frames 24 t: the scene runs at 24 fps) and BVH (frame 1 + k)."""
+    """Blender's bone heads (and skinned vertices) for every run's GLB (frames 24 t: the scene runs at 24 fps) and
+    BVH (frame 1 + k)."""
     d = tmp_path_factory.mktemp("probe")
     jobs, keys = [], []
     for name, run in runs.items():
         times = _key_times(run / "animation.glb")
         for heuristic in HEURISTICS:
-            jobs.append({"path": str(run / "animation.glb"), "frames": [24.0 * t for t in times],
+            jobs.append({"path": str(run / "animation.glb"), "frames": [24.0 * t for t in times], "mesh": True,
                          "out": str(d / f"{name}_glb_{heuristic}.json"), "options": {"bone_heuristic": heuristic}})  # fmt: skip
             keys.append((name, f"glb_{heuristic}"))
         jobs.append({"path": str(run / "animation.bvh"), "frames": [1.0 + k for k in range(len(times))],
@@ -97,17 +102,8 @@ def _fk(glb: Path) -> tuple[object, np.ndarray]:
 HEURISTICS = {"TEMPERANCE": 1e-5, "BLENDER": 5e-5}
 
 
-# The export writes meshopt data decoded, so Blender 4.5 imports the cactus (it cannot read meshopt); its bone heads
-# then sit ~0.1 of the skeleton size off the project's FK on every frame (a quantized mesh node under a scaled,
-# rotated armature; not diagnosed yet). strict: the day it matches, this test says so.
-CACTUS = pytest.mark.xfail(
-    reason="cactus: Blender's bone heads ~0.1 of the skeleton size off (undiagnosed)", strict=True
-)
-GLB_MODELS = [pytest.param(m, marks=CACTUS) if m == "cactus" else m for m in MODELS]
-
-
 @pytest.mark.parametrize("heuristic", list(HEURISTICS))
-@pytest.mark.parametrize("model", GLB_MODELS)
+@pytest.mark.parametrize("model", MODELS)
 def test_blender_glb_bones_follow_the_project_fk(model, heuristic, runs, probed):
     rig, pos = _fk(runs[model] / "animation.glb")
     got = probed[(model, f"glb_{heuristic}")]
@@ -125,6 +121,55 @@ def test_blender_glb_bones_follow_the_project_fk(model, heuristic, runs, probed)
           f"{worst / size:.1e} of the skeleton size")  # fmt: skip
     assert worst <= HEURISTICS[heuristic] * size, f"{model}: worst head error {worst / size:.2e} of the skeleton size"
     assert np.ptp(pos, axis=0).max() > 1e-3 * size  # the animation moves: the check is not on a still pose
+
+
+# Blender rests a root bone at its node's stored TRS (it reads the IBMs only relative to one another) and blends the
+# vertices there; the fox has 5 root joints whose stored TRS is not the bind pose its IBMs give (Body by 0.69 units x
+# 100), so vertices weighted across roots (44, an IK bone at 30%) land 3.4e-5 of the skeleton size off.
+FOX_MESH = pytest.mark.xfail(reason="fox: root joints' stored TRS is not their bind pose (see above)", strict=True)
+
+
+@pytest.mark.parametrize("heuristic", list(HEURISTICS))
+@pytest.mark.parametrize("model", [pytest.param(m, marks=FOX_MESH) if m == "fox" else m for m in MODELS])
+def test_blender_glb_mesh_follows_the_project_skinning(model, heuristic, runs, probed):
+    """The skinned mesh Blender shows (its evaluated vertices, armature modifier applied) is the project's own
+    skinning (rig.skin) on every frame, to the bones' tolerance. Matched as point sets (nearest vertex both ways):
+    the vertex order is the importer's (objects, primitives) to choose."""
+    glb = runs[model] / "animation.glb"
+    rig = load_rig(glb)
+    worlds = rig.world(rig.clip_local(rig.clips[0], _key_times(glb)))
+    size = float(np.linalg.norm(np.ptp(rig.joint_positions(worlds)[0], axis=0)))
+    got = probed[(model, f"glb_{heuristic}")]
+    assert "error" not in got, got["error"]
+    meshes = list(got["meshes"].values())
+    worst = 0.0
+    for t, world in enumerate(worlds):
+        ours = np.concatenate([pos for pos, _ in rig.skin(world)])
+        theirs = np.concatenate([np.asarray(m[t]).reshape(-1, 3) for m in meshes])
+        worst = max(worst, float(cKDTree(ours).query(theirs)[0].max()), float(cKDTree(theirs).query(ours)[0].max()))
+    print(f"{model} GLB mesh ({heuristic}): {len(ours)} vertices ours, {len(theirs)} Blender's x {len(worlds)} frames, "
+          f"worst vertex error {worst / size:.1e} of the skeleton size")  # fmt: skip
+    assert worst <= HEURISTICS[heuristic] * size, f"{model}: worst vertex error {worst / size:.2e} of the skeleton size"
+
+
+def test_export_keeps_a_skeleton_only_in_the_frame_blender_reads(tmp_path):
+    """Blender's importer reads a skin's inverse bind matrices as relative to its `skeleton` (the parent when the
+    skeleton is a joint); the export drops `skeleton` where the mesh's bind space is another frame (the cactus, or a
+    KHR_mesh_quantization mesh node with its dequantization folded into the IBMs) and keeps it where it is that
+    frame. Needs no Blender: the Blender tests above hold what either choice imports as."""
+
+    def skeleton_after_export(src: Path) -> tuple[object, object]:
+        rig = load_rig(src)
+        out = tmp_path / f"{src.stem}_out.glb"
+        export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), 16.0, out)
+        return rig.doc.json["skins"][0].get("skeleton"), load_document(out).json["skins"][0].get("skeleton")
+
+    # mesh node = identity under the armature: the IBMs are in the skeleton's parent's frame
+    assert skeleton_after_export(make_rig_gltf(tmp_path / "float", n_joints=3)) == (1, 1)
+    # a quantized mesh node (scale, offset) whose dequantization the IBMs carry
+    assert skeleton_after_export(make_rig_gltf(tmp_path / "int16", n_joints=3, position_dtype="int16")) == (1, None)
+    assert skeleton_after_export(asset("cactus_meshopt.glb")) == (3, None)
+    assert skeleton_after_export(asset("spider_quaternius.glb")) == (2, 2)
 
 
 @pytest.mark.parametrize("model", MODELS)
