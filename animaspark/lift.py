@@ -193,11 +193,13 @@ def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray
 
 
 def measured_positions(
-    tracks: np.ndarray, visible: np.ndarray, estimated: np.ndarray | None = None, sigma: float = 0.5
+    tracks: np.ndarray, visible: np.ndarray, estimated: np.ndarray | None = None, sigma: float = 0.0
 ) -> np.ndarray:
     """(T, J, 2) pixels: the tracked disk centres, gaps filled by interpolation, smoothed over time by
-    sigma frames: what modes depth/auto read bone lengths from. (kinematics' positions_px are forward
-    kinematics of the solved angles with the base image's bone lengths: they carry no foreshortening.)"""
+    sigma frames (0, the default: none): what modes depth/auto read bone lengths from. (kinematics'
+    positions_px are forward kinematics of the solved angles with the base image's bone lengths: they
+    carry no foreshortening.) Unsmoothed on purpose: on the wide round trip half a frame of smoothing
+    cost more in fast motion (jumps) than it saved in tracking noise, with both trackers."""
     from scipy.ndimage import gaussian_filter1d
 
     from .kinematics import fill_tracks
@@ -248,6 +250,41 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
     return u @ vt
 
 
+def _positions(x0: np.ndarray, px: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
+               bones: np.ndarray, deep: np.ndarray, stretchy: np.ndarray, n: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(T, J, 3) world joint positions of the depth lift. Along the view axis n every joint is its
+    parent's depth plus its bone's (bones, T J 3). In the image plane:
+      - roots and translated bones (stretchy, J) sit where their disks were measured (px, T J 2):
+        the 2D solve keeps every bone at its base-image length, so where the clip translates a bone
+        (a hip bobbing off the root, IK feet) it moves the root and bends the bones near it to fit;
+        the planar lift's positions there are a compromise the measured disks do not need;
+      - a depth bone (deep, T J) and every joint below one: parent + the bone's measured in-plane part;
+      - every other joint: where the planar lift puts it (its solve fits all the disks at once, a
+        better planar estimate than any single bone's measured direction).
+    A root never measured stays where the planar lift put it."""
+    T, J = deep.shape
+    meas = x0[None] + camera.pixel_delta_to_world(px - px[:1])  # T J 3: in plane, base depth
+
+    def plane(v: np.ndarray) -> np.ndarray:
+        return v - (v @ n)[..., None] * n
+
+    X = planar_pos.copy()
+    below = np.zeros((T, J), bool)  # a depth bone on the way from the root
+    for j in topological(parents):
+        p = parents[j]
+        if p < 0:
+            if np.isfinite(meas[:, j]).all():
+                X[:, j] = meas[:, j]
+            continue
+        below[:, j] = below[:, p] | deep[:, j]
+        depth = (X[:, p] @ n + bones[:, j] @ n)[:, None] * n
+        own = plane(meas[:, j] if stretchy[j] and np.isfinite(meas[:, j]).all() else planar_pos[:, j]) + depth
+        chained = X[:, p] + bones[:, j]
+        use_own = ~below[:, j] | (stretchy[j] & ~below[:, p])
+        X[:, j] = np.where(use_own[:, None], own, chained)
+    return X
+
+
 def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
                 valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
@@ -276,7 +313,8 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         hint = dp.overlap_hint(px, covered, parents, radius_px)
         info_hints = int((hint != 0).sum())
     bd, guess = dp.bone_vectors(uv, b0, n_axis, length, hint=hint, noise=noise * length)
-    planar_pos = rig.joint_positions(rig.world(planar.local))[:, joints]
+    planar_world = rig.world(planar.local)  # T Nn 4 4
+    planar_pos = rig.joint_positions(planar_world)[:, joints]
     bp = planar_pos - planar_pos[:, par]
     info: dict = {"mode": cfg.mode}
     if hint is not None:
@@ -309,7 +347,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     if not lifted.any():
         planar.info = info
         return planar
-    X = dp.chain(planar_pos, bones, parents)  # roots where the planar lift put them
+    X = _positions(x0, px, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis)
     # world rotation change per drawn joint, parents first
     children: list[list[int]] = [[] for _ in range(J)]
     for c in np.flatnonzero(parents >= 0):
@@ -337,7 +375,8 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     # node world transforms, then locals
     own = _owner(rig, joints)
     nn = len(rig.node_names)
-    world = np.repeat(base_world[None], T, axis=0)
+    scale = float(np.ptp(x0, axis=0).max()) or 1.0
+    world = planar_world.copy()  # nodes left as the planar lift has them keep its transforms
     for k in range(nn):
         a = own[k]
         if a < 0:
@@ -347,9 +386,15 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         world[:, k, :3, 3] = X[:, a] + np.einsum("tij,j->ti", Q[:, a], base_world[k, :3, 3] - x0[a])
     local = planar.local.copy()
     rotated, translated = set(planar.rotated_nodes), set(planar.translated_nodes)
-    scale = float(np.ptp(x0, axis=0).max()) or 1.0
-    todo = [k for k in range(nn) if own[k] >= 0 and not (kept[:, own[k]].all() and (
-        own[rig.node_parent[k]] < 0 or kept[:, own[rig.node_parent[k]]].all()))]  # fmt: skip
+    # nodes whose world differs from the planar lift's, and their children, get new locals; the rest
+    # keep the planar lift's (and its world, which the children's locals are solved against)
+    dw = np.abs(world - planar_world)
+    moved = (dw[:, :, :3, :3].max((0, 2, 3)) > 1e-9) | (dw[:, :, :3, 3].max((0, 2)) > 1e-7 * scale)
+    moved &= own >= 0
+    todo = [
+        k for k in range(nn) if own[k] >= 0 and (moved[k] or (rig.node_parent[k] >= 0 and moved[rig.node_parent[k]]))
+    ]
+    world[:, ~moved] = planar_world[:, ~moved]
     with_p = [k for k in todo if rig.node_parent[k] >= 0]
     new = {k: world[:, k] for k in todo if rig.node_parent[k] < 0}
     if with_p:  # one batched solve: W_parent^-1 W_node for every node at once
@@ -399,7 +444,7 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
         st, loose = rs > base_cfg.translate_stretch, rs > base_cfg.rig_stretch
         out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st, loose))}
         tr, kin = ex.tracks, ex.kin
-        pos = measured_positions(tr.tracks, tr.visibility, tr.estimated, 0.5)
+        pos = measured_positions(tr.tracks, tr.visibility, tr.estimated)
         for m in modes:
             t0 = time.perf_counter()
             res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),

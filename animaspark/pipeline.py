@@ -605,7 +605,7 @@ def extract_motion(frames: np.ndarray, meta: dict, rig, base_local: np.ndarray, 
         with timer("lift"):
             pos = None
             if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
-                pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated, rc.kinematics.sigma)
+                pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated)
             res = lift(rig, base_local, camera, joints, parents, kin.phi, kin.root_px, rc.lift, kin.bone,
                        positions_px=pos, valid=tracks.visibility, names=names, covered=tracks.estimated,
                        radius_px=radius, exclude_clip=rc.video.clip if rc.video.backend == "reference" else "")  # fmt: skip
