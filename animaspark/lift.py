@@ -250,7 +250,7 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
     return u @ vt
 
 
-def _positions(x0: np.ndarray, px: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
+def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
                bones: np.ndarray, deep: np.ndarray, stretchy: np.ndarray, n: np.ndarray) -> np.ndarray:  # fmt: skip
     """(T, J, 3) world joint positions of the depth lift. Along the view axis n every joint is its
     parent's depth plus its bone's (bones, T J 3). In the image plane:
@@ -261,9 +261,20 @@ def _positions(x0: np.ndarray, px: np.ndarray, camera: Camera, parents: np.ndarr
       - a depth bone (deep, T J) and every joint below one: parent + the bone's measured in-plane part;
       - every other joint: where the planar lift puts it (its solve fits all the disks at once, a
         better planar estimate than any single bone's measured direction).
-    A root never measured stays where the planar lift put it."""
+    Where a root's or translated bone's disk was not seen (seen, T J), it keeps the planar lift's
+    position plus the offset to the measured one interpolated from the frames where it was seen (none:
+    the planar lift's)."""
     T, J = deep.shape
     meas = x0[None] + camera.pixel_delta_to_world(px - px[:1])  # T J 3: in plane, base depth
+    t = np.arange(T)
+    for j in np.flatnonzero((parents < 0) | stretchy):
+        ok = seen[:, j] & np.isfinite(meas[:, j]).all(-1)
+        if ok.all():
+            continue
+        off = meas[:, j] - planar_pos[:, j]
+        meas[:, j] = planar_pos[:, j]
+        if ok.any():
+            meas[:, j] += np.stack([np.interp(t, t[ok], off[ok, k]) for k in range(3)], -1)
 
     def plane(v: np.ndarray) -> np.ndarray:
         return v - (v @ n)[..., None] * n
@@ -305,6 +316,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     uv[:, parents < 0] = 0.0
     known = np.isfinite(uv).all(-1)  # T J: both ends ever seen
     uv = np.where(known[..., None], uv, 0.0)
+    seen = np.isfinite(px).all(-1) if valid is None else valid & np.isfinite(px).all(-1)  # T J: the disk itself
     valid = known if valid is None else (valid & valid[:, par] & known)
     sig = dp.track_noise_px(px, cfg.noise_px)  # J: position noise, pixels
     noise = np.sqrt(sig**2 + sig[par] ** 2) / np.maximum(length / camera.alpha, 1e-9)  # J: of the length
@@ -347,7 +359,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     if not lifted.any():
         planar.info = info
         return planar
-    X = _positions(x0, px, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis)
+    X = _positions(x0, px, seen, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis)
     # world rotation change per drawn joint, parents first
     children: list[list[int]] = [[] for _ in range(J)]
     for c in np.flatnonzero(parents >= 0):
