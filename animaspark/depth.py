@@ -295,7 +295,10 @@ def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.nd
 
     mode 'auto' mixes per bone and frame with the planar turn by AutoRule (alpha: world units per
     pixel, for the rule's pixel threshold); its stretchy bones keep their exact in-plane part and their
-    base depth (a translation)."""
+    base depth (a translation). mode 'planar': every bone turned about n only (evaluate.planar_oracle's
+    bones), but the stretchy bones translated as in 'auto': the planar ceiling on the same footing as
+    the auto one (the plain planar oracle keeps every bone rigid, so a clip that translates a bone off
+    its parent, a hip bobbing or an IK foot, costs it the whole subtree)."""
     n = np.asarray(n, dtype=np.float64) / np.linalg.norm(n)
     par = np.maximum(parents, 0)
     rel = gt - gt[:, par]
@@ -303,6 +306,12 @@ def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.nd
     b0 = base - base[par]
     b0[parents < 0] = 0.0
     length = np.linalg.norm(b0, axis=-1)
+    if mode == "planar":
+        bones = planar_bones(uv, b0, n)
+        st = np.zeros(len(parents), bool) if stretchy is None else stretchy & (parents >= 0)
+        bones[:, st] = uv[:, st] + (b0[st] @ n)[None, :, None] * n
+        root = base[None] + (gt - base[None]) - ((gt - base[None]) @ n)[..., None] * n
+        return chain(root, bones, parents)
     bones, guess = bone_vectors(uv, b0, n, length)
     if mode == "auto":
         r0 = np.linalg.norm(b0 - (b0 @ n)[:, None] * n, axis=-1) / np.maximum(length, 1e-12)
@@ -310,7 +319,7 @@ def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.nd
         bones = mix(bones, planar_bones(uv, b0, n), np.where(guess, 0.0, ch.weight), length)
         bones[:, ch.stretchy] = uv[:, ch.stretchy] + (b0[ch.stretchy] @ n)[None, :, None] * n
     elif mode != "depth":
-        raise ValueError(f"mode: expected depth or auto, got {mode!r}")
+        raise ValueError(f"mode: expected depth, auto or planar, got {mode!r}")
     root = base[None] + (gt - base[None]) - ((gt - base[None]) @ n)[..., None] * n
     return chain(root, bones, parents)
 

@@ -454,7 +454,11 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
         n = np.cross(cam.right, cam.up)
         rs = dp.rig_stretch(rig, ctx.joints[keep], sub, exclude=ctx.case.clip)
         st, loose = rs > base_cfg.translate_stretch, rs > base_cfg.rig_stretch
-        out = {"oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st, loose))}
+        out = {
+            "oracle_auto": rec(dp.depth_oracle(gt, gt[0], sub, n, "auto", cam.alpha, base_cfg.rule(), st, loose)),
+            "oracle_planar_translated": rec(dp.depth_oracle(gt, gt[0], sub, n, "planar", stretchy=st)),
+            "set": "wide" if ctx.case.asset.parent.name == "wide" else "assets",
+        }
         tr, kin = ex.tracks, ex.kin
         pos = measured_positions(tr.tracks, tr.visibility, tr.estimated)
         for m in modes:
@@ -473,10 +477,13 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
 
 
 def lift_table(rows: list[dict], modes: list[str]) -> str:
-    """Per rung x tracker, the lifts side by side (rows from run_case with lift_columns(modes)): mean
-    recovery of the rows' own lift and of each compared mode, the ceilings (planar oracle, depth
-    oracle, auto oracle), each mode's mean gain over the planar oracle, and the clips where a mode is
-    worse than planar by more than 0.03 (when planar is among the compared or the rows' lift)."""
+    """Per rung x tracker, over all clips and then the shipped assets and the wide set apart (column
+    `set`, from lift_columns), the lifts side by side (rows from run_case with lift_columns(modes)):
+    mean recovery of the rows' own lift and of each compared mode, the ceilings (planar oracle; the
+    planar oracle with the rig's translated bones translated, on the same footing as the auto
+    oracle; depth oracle; auto oracle), each mode's mean gain over the planar oracle and over the
+    planar lift run on the same tracks, and the clips where a mode is worse than planar by more than
+    0.03 (when planar is among the compared or the rows' lift)."""
 
     def mean(sel: list[dict], k: str) -> float:
         v = np.array([r.get(k, np.nan) for r in sel], dtype=np.float64)
@@ -484,27 +491,32 @@ def lift_table(rows: list[dict], modes: list[str]) -> str:
         return float(v.mean()) if len(v) else float("nan")
 
     cols = [f"recovery_{m}" for m in modes]
-    head = ["rung", "tracker", "clips", "rows' lift", "recovery", *[f"{m}" for m in modes], "planar oracle",
-            "depth oracle", "auto oracle", *[f"{m} - planar oracle" for m in modes],
-            *[f"clips {m} < planar - 0.03" for m in modes if m != "planar"]]  # fmt: skip
+    others = [m for m in modes if m != "planar"]
+    head = ["rung", "tracker", "set", "clips", "rows' lift", "recovery", *[f"{m}" for m in modes], "planar oracle",
+            "planar oracle + translations", "depth oracle", "auto oracle", *[f"{m} - planar oracle" for m in modes],
+            *[f"{m} - planar" for m in others], *[f"clips {m} < planar - 0.03" for m in others]]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     keys = list(dict.fromkeys((r["rung"], r["tracker"]) for r in rows))
     for rung, tr in keys:
-        sel = [r for r in rows if r["rung"] == rung and r["tracker"] == tr]
-        lift_of = sel[0].get("lift", "planar")
-        po = mean(sel, "oracle")
-        cells = [rung, tr, str(len(sel)), lift_of, f"{mean(sel, 'recovery'):.3f}"]
-        cells += [f"{mean(sel, c):.3f}" for c in cols]
-        cells += [f"{po:.3f}", f"{mean(sel, 'oracle_depth'):.3f}", f"{mean(sel, 'oracle_auto'):.3f}"]
-        cells += [f"{mean(sel, c) - po:+.3f}" for c in cols]
-        for m in modes:
-            if m == "planar":
+        group = [r for r in rows if r["rung"] == rung and r["tracker"] == tr]
+        sets = [("all", group)] + [(n, [r for r in group if r.get("set") == n]) for n in ("assets", "wide")]
+        for name, sel in sets:
+            if not sel or (name != "all" and len(sel) == len(group)):
                 continue
+            lift_of = sel[0].get("lift", "planar")
             ref = "recovery_planar" if "planar" in modes else ("recovery" if lift_of == "planar" else None)
-            if ref is None:
-                cells.append("")
-                continue
-            worse = [r["case"] for r in sel if r.get(f"recovery_{m}", np.nan) < r[ref] - 0.03]
-            cells.append(f"{len(worse)}" + (f" ({', '.join(worse[:4])})" if worse else ""))
-        lines.append("| " + " | ".join(cells) + " |")
+            po = mean(sel, "oracle")
+            cells = [rung, tr, name, str(len(sel)), lift_of, f"{mean(sel, 'recovery'):.3f}"]
+            cells += [f"{mean(sel, c):.3f}" for c in cols]
+            cells += [f"{po:.3f}", f"{mean(sel, 'oracle_planar_translated'):.3f}", f"{mean(sel, 'oracle_depth'):.3f}",
+                      f"{mean(sel, 'oracle_auto'):.3f}"]  # fmt: skip
+            cells += [f"{mean(sel, c) - po:+.3f}" for c in cols]
+            cells += [f"{mean(sel, f'recovery_{m}') - mean(sel, ref):+.3f}" if ref else "" for m in others]
+            for m in others:
+                if ref is None:
+                    cells.append("")
+                    continue
+                worse = [r["case"] for r in sel if r.get(f"recovery_{m}", np.nan) < r[ref] - 0.03]
+                cells.append(f"{len(worse)}" + (f" ({', '.join(worse[:4])})" if worse else ""))
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
