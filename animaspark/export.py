@@ -20,8 +20,8 @@ unused buffer or image must not travel into a file the user shares). What the lo
 repaired: weights it normalised or rebound and normals it recomputed (`GltfDocument.overrides`) replace
 the file's accessors, texture references whose image is missing, dangling or undecodable are dropped
 (the model renders untextured, as it did in the run), and clips the loader dropped are not kept. A skin's
-optional `skeleton` is dropped where its inverse bind matrices are not in the skeleton's frame (Blender
-reads them there; `_drop_misleading_skeletons`). A RigNet
+`skeleton` names the node whose frame its inverse bind matrices are in, where one is a valid skeleton
+(Blender reads them there), and is absent otherwise (`_skeletons_for_blender`). A RigNet
 rig exports through its `rignet_document` (mesh, skin from the rig's weights, joints).
 
 Channels: every node in `nodes` gets a rotation channel, every node in `translate_nodes` a translation
@@ -410,34 +410,47 @@ def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
                                 "scene roots) or skeletons that are no common root of their joints")  # fmt: skip
 
 
-def _drop_misleading_skeletons(rig: Rig, js: dict[str, Any], tol_t: float) -> list[int]:
-    """A skin's `skeleton` is kept only where the skin's inverse bind matrices are expressed in the frame
-    Blender reads them in; returns the skins whose `skeleton` was removed.
+def _skeletons_for_blender(rig: Rig, js: dict[str, Any], tol_t: float) -> None:
+    """Each skin's `skeleton` is the node whose frame its inverse bind matrices are expressed in, as Blender
+    reads them, or absent where no valid one is (the input's own kept where it is that node).
 
     glTF ties inverse bind matrices (IBMs) to the skinned mesh's bind space only (world = M_mesh @
     inverse(IBM), M_mesh the mesh node's world, as `rig._bind_pose_local` reads them); `skeleton` is an
     optional common root that three.js and this project ignore. Blender's importer (io_scene_gltf2
-    vnode.pick_bind_pose, `guess_original_bind_pose` on by default) instead reads the IBMs as relative to
-    the skeleton node (its parent when the skeleton is a joint) and rests the root bone at inverse(IBM)
-    there. Where M_mesh is another frame, the root bone rests wherever that puts it: the cactus's
-    KHR_mesh_quantization folds a 2.8e-4 dequantization scale into M_mesh, so its root bone rested ~8000
-    armature units (x100) from the armature, where float32 put every bone 0.1 of the skeleton size off.
-    Without `skeleton` Blender rests the root bone at its node TRS and the other bones at their IBMs
-    relative to one another (M_mesh cancels), which holds in any frame."""
-    if not js.get("skins"):
-        return []
+    vnode.pick_bind_pose, `guess_original_bind_pose` on by default) reads the IBMs as relative to the
+    skeleton (its parent when the skeleton is a joint) and rests a root bone under it at inverse(IBM); a
+    root bone under any other node rests at its node's stored TRS, the other bones at their IBMs relative
+    to one another (M_mesh cancels). Where that frame is not M_mesh's, the root bone rests wherever that
+    puts it: the cactus's KHR_mesh_quantization folds a 2.8e-4 dequantization scale into M_mesh, so its
+    root bone rested ~8000 armature units (x100) out, where float32 put every bone 0.1 of the skeleton
+    size off (no `skeleton` now: 5e-7). Where a root's stored TRS is not its bind pose and a vertex blends
+    bones of several roots, Blender's vertices land off (the fox: 5 roots, Body stored 0.69 units off its
+    bind, 3.4e-5 of the skeleton size); the closest common root of the joints (a valid skeleton by the
+    glTF rule) makes Blender read every root's bind from the IBMs, where its frame is M_mesh's."""
     world = rig.world(rig.base_local("scene"))  # the node transforms as the file stores them
-    dropped = []
-    for si, sk in enumerate(js["skins"]):
+
+    def path(n: int) -> list[int]:  # the node's ancestors, scene root first, the node last
+        out = [n]
+        while rig.node_parent[out[-1]] >= 0:
+            out.append(int(rig.node_parent[out[-1]]))
+        return out[::-1]
+
+    for si, sk in enumerate(js.get("skins", [])):
         mesh = next((p.bind_matrix for p in rig.primitives if p.skin == si and p.bind_matrix is not None), None)
-        if "skeleton" not in sk or mesh is None:
+        if mesh is None:
             continue
-        frame = int(rig.node_parent[sk["skeleton"]]) if sk["skeleton"] in sk["joints"] else sk["skeleton"]
-        rel = mesh if frame < 0 else np.linalg.inv(world[frame]) @ mesh  # M_mesh in the frame Blender assumes
-        if not (np.allclose(rel[:3, :3], np.eye(3), rtol=0, atol=1e-6) and np.abs(rel[:3, 3]).max() <= tol_t):
-            del sk["skeleton"]
-            dropped.append(si)
-    return dropped
+        paths = [path(j) for j in sk["joints"]]
+        common = [a[0] for a in zip(*paths) if len(set(a)) == 1]  # the common ancestors, outermost first
+        found = None
+        for cand in ([sk["skeleton"]] if "skeleton" in sk else []) + common[-1:]:
+            frame = int(rig.node_parent[cand]) if cand in sk["joints"] else cand
+            rel = mesh if frame < 0 else np.linalg.inv(world[frame]) @ mesh  # M_mesh in the frame Blender reads
+            if np.allclose(rel[:3, :3], np.eye(3), rtol=0, atol=1e-6) and np.abs(rel[:3, 3]).max() <= tol_t:
+                found = cand
+                break
+        sk.pop("skeleton", None)
+        if found is not None:
+            sk["skeleton"] = found
 
 
 def _sanitize(doc: Any, js: dict[str, Any]) -> None:
@@ -579,7 +592,7 @@ def export_glb(
     repaired = _take_overrides(doc, js)
     _drop_broken_textures(doc, js, out_path)
     _drop_dangling(js, out_path)
-    _drop_misleading_skeletons(rig, js, tol_t)
+    _skeletons_for_blender(rig, js, tol_t)
     pruned = _prune(js)
     js.pop("animations", None)
     binary = _Bin()

@@ -8,6 +8,7 @@ positions written with `dec` decimals, angles with 6 decimals of a degree), accu
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from animaspark.errors import AnimaSparkWarning
 from animaspark.export import export_glb
 from animaspark.gltf import load_document
 from animaspark.render import drawn_joints
@@ -123,14 +125,8 @@ def test_blender_glb_bones_follow_the_project_fk(model, heuristic, runs, probed)
     assert np.ptp(pos, axis=0).max() > 1e-3 * size  # the animation moves: the check is not on a still pose
 
 
-# Blender rests a root bone at its node's stored TRS (it reads the IBMs only relative to one another) and blends the
-# vertices there; the fox has 5 root joints whose stored TRS is not the bind pose its IBMs give (Body by 0.69 units x
-# 100), so vertices weighted across roots (44, an IK bone at 30%) land 3.4e-5 of the skeleton size off.
-FOX_MESH = pytest.mark.xfail(reason="fox: root joints' stored TRS is not their bind pose (see above)", strict=True)
-
-
 @pytest.mark.parametrize("heuristic", list(HEURISTICS))
-@pytest.mark.parametrize("model", [pytest.param(m, marks=FOX_MESH) if m == "fox" else m for m in MODELS])
+@pytest.mark.parametrize("model", MODELS)
 def test_blender_glb_mesh_follows_the_project_skinning(model, heuristic, runs, probed):
     """The skinned mesh Blender shows (its evaluated vertices, armature modifier applied) is the project's own
     skinning (rig.skin) on every frame, to the bones' tolerance. Matched as point sets (nearest vertex both ways):
@@ -152,24 +148,28 @@ def test_blender_glb_mesh_follows_the_project_skinning(model, heuristic, runs, p
     assert worst <= HEURISTICS[heuristic] * size, f"{model}: worst vertex error {worst / size:.2e} of the skeleton size"
 
 
-def test_export_keeps_a_skeleton_only_in_the_frame_blender_reads(tmp_path):
+def test_export_names_the_skeleton_blender_reads_the_bind_pose_in(tmp_path):
     """Blender's importer reads a skin's inverse bind matrices as relative to its `skeleton` (the parent when the
-    skeleton is a joint); the export drops `skeleton` where the mesh's bind space is another frame (the cactus, or a
-    KHR_mesh_quantization mesh node with its dequantization folded into the IBMs) and keeps it where it is that
-    frame. Needs no Blender: the Blender tests above hold what either choice imports as."""
+    skeleton is a joint) and rests root bones under any other node at their stored TRS. The export names the
+    skeleton whose frame is the mesh's bind space (the input's own, else the joints' closest common root) and none
+    where neither is (the cactus, or a KHR_mesh_quantization mesh node whose dequantization the IBMs carry). Needs
+    no Blender: the Blender tests above hold what that imports as."""
 
-    def skeleton_after_export(src: Path) -> tuple[object, object]:
+    def skeleton_after_export(src: Path, warns: str | None = None) -> tuple[object, object]:
         rig = load_rig(src)
         out = tmp_path / f"{src.stem}_out.glb"
-        export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), 16.0, out)
+        with pytest.warns(AnimaSparkWarning, match=warns) if warns else contextlib.nullcontext():
+            export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), 16.0, out)
         return rig.doc.json["skins"][0].get("skeleton"), load_document(out).json["skins"][0].get("skeleton")
 
     # mesh node = identity under the armature: the IBMs are in the skeleton's parent's frame
     assert skeleton_after_export(make_rig_gltf(tmp_path / "float", n_joints=3)) == (1, 1)
-    # a quantized mesh node (scale, offset) whose dequantization the IBMs carry
+    # a quantized mesh node (scale, offset) whose dequantization the IBMs carry: no node has that frame
     assert skeleton_after_export(make_rig_gltf(tmp_path / "int16", n_joints=3, position_dtype="int16")) == (1, None)
     assert skeleton_after_export(asset("cactus_meshopt.glb")) == (3, None)
     assert skeleton_after_export(asset("spider_quaternius.glb")) == (2, 2)
+    # the fox's Body is no common root of its 5 root joints; their parent, the armature node, is, in the mesh's frame
+    assert skeleton_after_export(asset("fox_quaternius.glb"), warns="references to nothing") == (2, 1)
 
 
 @pytest.mark.parametrize("model", MODELS)

@@ -283,7 +283,9 @@ def test_fox_input_has_its_known_validator_error_and_the_export_drops_it(tmp_pat
     with pytest.warns(AnimaSparkWarning, match="references to nothing"):
         export_glb(rig, np.repeat(rig.rest_local[None], 2, axis=0), FPS, out)
     assert not validator_errors(gltf_validator_report(out)), sorted(validator_errors(gltf_validator_report(out)))
-    assert "skeleton" not in load_document(out).json["skins"][0]
+    # the invalid skeleton (Body, no common root of the 5 root joints) is gone; the export names the armature node,
+    # their closest common root, in whose frame the IBMs are (what Blender reads them in: tests/test_blender.py)
+    assert load_document(out).json["skins"][0]["skeleton"] == 1
 
 
 def test_rotations_are_sign_continuous_through_a_full_turn(tmp_path):
