@@ -20,8 +20,8 @@ unused buffer or image must not travel into a file the user shares). What the lo
 repaired: weights it normalised or rebound and normals it recomputed (`GltfDocument.overrides`) replace
 the file's accessors, texture references whose image is missing, dangling or undecodable are dropped
 (the model renders untextured, as it did in the run), and clips the loader dropped are not kept. A skin's
-`skeleton` names the node whose frame its inverse bind matrices are in, where one is a valid skeleton
-(Blender reads them there), and is absent otherwise (`_skeletons_for_blender`). A RigNet
+`skeleton` is a node Blender reads its inverse bind matrices in without losing float32 precision or
+misplacing blended vertices, or absent (`_skeletons_for_blender`). A RigNet
 rig exports through its `rignet_document` (mesh, skin from the rig's weights, joints).
 
 Channels: every node in `nodes` gets a rotation channel, every node in `translate_nodes` a translation
@@ -411,8 +411,9 @@ def _drop_dangling(js: dict[str, Any], out_path: Path) -> None:
 
 
 def _skeletons_for_blender(rig: Rig, js: dict[str, Any], tol_t: float) -> None:
-    """Each skin's `skeleton` is the node whose frame its inverse bind matrices are expressed in, as Blender
-    reads them, or absent where no valid one is (the input's own kept where it is that node).
+    """Each skin's `skeleton` is a node Blender can read its inverse bind matrices in: of the input's own
+    and the joints' closest common root, the first whose frame is the mesh's bind space, else the first
+    where reading them costs float32 no precision; absent where neither is.
 
     glTF ties inverse bind matrices (IBMs) to the skinned mesh's bind space only (world = M_mesh @
     inverse(IBM), M_mesh the mesh node's world, as `rig._bind_pose_local` reads them); `skeleton` is an
@@ -420,13 +421,14 @@ def _skeletons_for_blender(rig: Rig, js: dict[str, Any], tol_t: float) -> None:
     vnode.pick_bind_pose, `guess_original_bind_pose` on by default) reads the IBMs as relative to the
     skeleton (its parent when the skeleton is a joint) and rests a root bone under it at inverse(IBM); a
     root bone under any other node rests at its node's stored TRS, the other bones at their IBMs relative
-    to one another (M_mesh cancels). Where that frame is not M_mesh's, the root bone rests wherever that
-    puts it: the cactus's KHR_mesh_quantization folds a 2.8e-4 dequantization scale into M_mesh, so its
-    root bone rested ~8000 armature units (x100) out, where float32 put every bone 0.1 of the skeleton
-    size off (no `skeleton` now: 5e-7). Where a root's stored TRS is not its bind pose and a vertex blends
-    bones of several roots, Blender's vertices land off (the fox: 5 roots, Body stored 0.69 units off its
-    bind, 3.4e-5 of the skeleton size); the closest common root of the joints (a valid skeleton by the
-    glTF rule) makes Blender read every root's bind from the IBMs, where its frame is M_mesh's."""
+    to one another (M_mesh cancels). Either way the animation and the skinned mesh come out right in exact
+    arithmetic (a frame other than M_mesh's moves only the rest pose), except (1) where inverse(IBM) in the
+    skeleton's frame lies far out: the cactus's KHR_mesh_quantization folds a 2.8e-4 dequantization scale
+    into M_mesh, so its root bone rested ~8000 armature units (x100) out and float32 put every bone 0.1 of
+    the skeleton size off (no `skeleton` now: 5e-7); (2) without a skeleton, where roots' stored TRS is not
+    their bind and a vertex blends bones of several roots (the fox: 5 roots, Body stored 0.69 units off its
+    bind, vertices 3.4e-5 of the skeleton size off; the armature node, their common root, in M_mesh's
+    frame, now: 4e-7)."""
     world = rig.world(rig.base_local("scene"))  # the node transforms as the file stores them
 
     def path(n: int) -> list[int]:  # the node's ancestors, scene root first, the node last
@@ -437,20 +439,25 @@ def _skeletons_for_blender(rig: Rig, js: dict[str, Any], tol_t: float) -> None:
 
     for si, sk in enumerate(js.get("skins", [])):
         mesh = next((p.bind_matrix for p in rig.primitives if p.skin == si and p.bind_matrix is not None), None)
-        if mesh is None:
+        if mesh is None or si >= len(rig.skins):
             continue
+        read = np.linalg.inv(rig.skins[si].inverse_bind)  # J 4 4: the bind as Blender reads it, in the frame
         paths = [path(j) for j in sk["joints"]]
         common = [a[0] for a in zip(*paths) if len(set(a)) == 1]  # the common ancestors, outermost first
-        found = None
+        exact, benign = [], []
         for cand in ([sk["skeleton"]] if "skeleton" in sk else []) + common[-1:]:
             frame = int(rig.node_parent[cand]) if cand in sk["joints"] else cand
             rel = mesh if frame < 0 else np.linalg.inv(world[frame]) @ mesh  # M_mesh in the frame Blender reads
+            # where Blender rests the bones (read in that frame) against the true bind there (rel @ read)
+            out = float(np.linalg.norm(read[:, :3, 3], axis=-1).max())
+            reach = float(np.linalg.norm((rel @ read)[:, :3, 3], axis=-1).max())
             if np.allclose(rel[:3, :3], np.eye(3), rtol=0, atol=1e-6) and np.abs(rel[:3, 3]).max() <= tol_t:
-                found = cand
-                break
+                exact.append(cand)  # Blender's rest pose is the bind pose too
+            elif out <= 10 * reach:  # within 10 reaches of the skeleton: float32 holds
+                benign.append(cand)
         sk.pop("skeleton", None)
-        if found is not None:
-            sk["skeleton"] = found
+        if exact or benign:
+            sk["skeleton"] = (exact + benign)[0]
 
 
 def _sanitize(doc: Any, js: dict[str, Any]) -> None:

@@ -151,9 +151,9 @@ def test_blender_glb_mesh_follows_the_project_skinning(model, heuristic, runs, p
 def test_export_names_the_skeleton_blender_reads_the_bind_pose_in(tmp_path):
     """Blender's importer reads a skin's inverse bind matrices as relative to its `skeleton` (the parent when the
     skeleton is a joint) and rests root bones under any other node at their stored TRS. The export names the
-    skeleton whose frame is the mesh's bind space (the input's own, else the joints' closest common root) and none
-    where neither is (the cactus, or a KHR_mesh_quantization mesh node whose dequantization the IBMs carry). Needs
-    no Blender: the Blender tests above hold what that imports as."""
+    skeleton whose frame is the mesh's bind space (the input's own, else the joints' closest common root), else one
+    where Blender's reading costs float32 nothing, and none where no node is either (the cactus). Needs no Blender:
+    the Blender tests above hold what that imports as."""
 
     def skeleton_after_export(src: Path, warns: str | None = None) -> tuple[object, object]:
         rig = load_rig(src)
@@ -164,12 +164,16 @@ def test_export_names_the_skeleton_blender_reads_the_bind_pose_in(tmp_path):
 
     # mesh node = identity under the armature: the IBMs are in the skeleton's parent's frame
     assert skeleton_after_export(make_rig_gltf(tmp_path / "float", n_joints=3)) == (1, 1)
-    # a quantized mesh node (scale, offset) whose dequantization the IBMs carry: no node has that frame
-    assert skeleton_after_export(make_rig_gltf(tmp_path / "int16", n_joints=3, position_dtype="int16")) == (1, None)
+    # a quantized mesh node whose dequantization (scale ~1.5, offset) the IBMs carry: no node has that frame, but
+    # Blender's reading in the armature's lies within reach (measured: its bones and mesh within 3e-7)
+    assert skeleton_after_export(make_rig_gltf(tmp_path / "int16", n_joints=3, position_dtype="int16")) == (1, 1)
+    # the cactus's (scale 2.8e-4 under a x100 armature): Blender would rest its root bone ~10^4 units out
     assert skeleton_after_export(asset("cactus_meshopt.glb")) == (3, None)
     assert skeleton_after_export(asset("spider_quaternius.glb")) == (2, 2)
     # the fox's Body is no common root of its 5 root joints; their parent, the armature node, is, in the mesh's frame
     assert skeleton_after_export(asset("fox_quaternius.glb"), warns="references to nothing") == (2, 1)
+    # a mesh node scaled 1/3 under the armature: Blender reads the IBMs 3x out (float32 holds), the input's own stays
+    assert skeleton_after_export(asset("wide/apatosaurus_quaternius.glb")) == (2, 2)
 
 
 @pytest.mark.parametrize("model", MODELS)
