@@ -143,31 +143,61 @@ def refine_center(
     guess: np.ndarray,
     radius: float,
     tol: float,
-    fit_radius: bool = False,
     from_blob: bool = True,
+    src: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float] | None:
     """Sub-pixel centre of joint j's disk near `guess`. Returns (xy, share of the rim seen) or None.
 
     The blob of the joint's colour nearest the guess gives a first centre (from_blob=False: the guess
-    is already on the disk, e.g. a tracker's centroid); rays cast from it find the rim (where the
-    colour distance crosses halfway between the disk's inside and what lies beyond); rays that end
-    on another joint's colour (an occluding disk) are dropped; a circle fitted to the remaining rim
-    points gives the centre."""
+    is already on the disk, e.g. a tracker's centroid); then `refine_centers` (src: its argument)."""
     c = _blob_centre(image, colors[j], guess, radius, tol) if from_blob else np.asarray(guess, dtype=np.float64)
     if c is None:
         return None
-    share = 0.0
+    cs, share = refine_centers(image, colors, np.array([j]), c[None], radius, np.array([tol]), src)
+    return cs[0], float(share[0])
+
+
+def refine_centers(image: np.ndarray, colors: np.ndarray, js: np.ndarray, centres: np.ndarray, radius: float,
+                   tols: np.ndarray, src: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Sub-pixel centres (K, 2) of the disks of joints js (K,) from starting centres (K, 2) on them,
+    and the share of each rim seen (K,), all K at once (the tracker refines dozens per frame).
+
+    Rays cast from each centre find the rim (where the colour distance crosses halfway between the
+    disk's inside and what lies beyond); rays that end on another joint's colour (an occluding disk)
+    are dropped; a circle of the known radius fitted to the remaining rim points gives the centre, and
+    once more from there unless it moved by less than a quarter pixel. src: `image` as float32 in
+    [0, 1] when the caller has it (else converted here: the patch around one disk, the frame for more)."""
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2).copy()
+    K = len(c)
+    share = np.zeros(K)
+    if src is None:
+        if K == 1:  # only the patch the rays cover
+            H, W = image.shape[:2]
+            R = _ray_reach(radius) + 2 + int(np.ceil(1.5 * radius))  # the second pass starts up to 1.5 r away
+            x0, y0 = max(0, int(c[0, 0]) - R), max(0, int(c[0, 1]) - R)
+            x1, y1 = min(W, int(c[0, 0]) + R + 2), min(H, int(c[0, 1]) + R + 2)
+            if x1 - x0 < 2 or y1 - y0 < 2:
+                return c, share
+            patch = image[y0:y1, x0:x1].astype(np.float32) / 255.0
+            return _refine(patch, (x0, y0), image.shape[:2], colors, js, c, radius, tols)
+        src = image.astype(np.float32)
+        src /= 255.0
+    return _refine(src, (0, 0), image.shape[:2], colors, js, c, radius, tols)
+
+
+def _refine(src, origin, hw, colors, js, c, radius, tols) -> tuple[np.ndarray, np.ndarray]:
+    share = np.zeros(len(c))
+    act = np.arange(len(c))
     for _ in range(2):
-        pts, share = _rim_points(image, colors, j, c, radius, tol)
-        if len(pts) < 8:
+        if not len(act):
             break
-        fit = _fit_circle(pts, c, radius, fit_radius and share > 0.6)
-        if fit is None:
-            break
-        moved = float(np.linalg.norm(fit - c))
-        c = fit
-        if moved < 0.25:
-            break  # rays from a centre this close find the same rim: a second pass changes nothing
+        pts, keep, share[act] = _rim_points(src, origin, hw, colors, js[act], c[act], radius, tols[act])
+        can = keep.sum(axis=1) >= 8
+        fit, ok = _fit_circles(pts[can], keep[can], c[act[can]], radius)
+        act = act[can][ok]
+        moved = np.linalg.norm(fit[ok] - c[act], axis=1)
+        c[act] = fit[ok]
+        act = act[moved >= 0.25]  # rays from a centre this close find the same rim: no second pass
     return c, share
 
 
@@ -193,90 +223,101 @@ def _blob_centre(image, color, guess, radius, tol) -> np.ndarray | None:
 
 
 _N_RAYS = 32
+_STEP = 0.5  # along each ray, pixels; the halfway crossing is interpolated between samples
 
 
-def _rim_points(image, colors, j, centre, radius, tol) -> tuple[np.ndarray, float]:
-    """Rim points (P, 2) of joint j's disk seen from `centre`, and the share of rays that found one."""
+def _ray_reach(radius: float) -> int:
+    return int(np.ceil(np.arange(0.0, 2.0 * radius + 3.0, _STEP)[-1]))
+
+
+def _rim_points(src, origin, hw, colors, js, centres, radius, tols) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rim points (K, 32, 2) of the disks of joints js seen from `centres` (K, 2), which of the 32 rays
+    found one (K, 32) and their share (K,). src: float32 RGB in [0, 1] whose pixel (0, 0) is the
+    frame's pixel `origin` (x, y); samples beyond it repeat its border; hw: the frame's (H, W)."""
     import cv2
 
-    step = 0.5  # the halfway crossing is interpolated between samples
-    rho = np.arange(0.0, 2.0 * radius + 3.0, step)
+    K = len(js)
+    rho = np.arange(0.0, 2.0 * radius + 3.0, _STEP)  # S
     th = np.linspace(0, 2 * np.pi, _N_RAYS, endpoint=False)
-    xs = (centre[0] + np.cos(th)[:, None] * rho[None]).astype(np.float32)
-    ys = (centre[1] + np.sin(th)[:, None] * rho[None]).astype(np.float32)
-    # sample only the patch the rays cover (remap on the whole frame would convert all of it)
-    H, W = image.shape[:2]
-    R = int(np.ceil(rho[-1])) + 2
-    x0, y0 = max(0, int(centre[0]) - R), max(0, int(centre[1]) - R)
-    x1, y1 = min(W, int(centre[0]) + R + 2), min(H, int(centre[1]) + R + 2)
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        return np.zeros((0, 2)), 0.0
-    patch = image[y0:y1, x0:x1].astype(np.float32) / 255.0
-    samp = cv2.remap(patch, xs - x0, ys - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # K S 3
-    d = np.linalg.norm(samp - colors[j][None, None].astype(np.float32), axis=-1)  # K S
+    cos, sin = np.cos(th), np.sin(th)
+    xs = (centres[:, 0, None, None] + cos[None, :, None] * rho[None, None]).astype(np.float32)  # K R S
+    ys = (centres[:, 1, None, None] + sin[None, :, None] * rho[None, None]).astype(np.float32)
+    S = len(rho)
+    rows = max(1, 32000 // (_N_RAYS * max(S, 1))) * _N_RAYS  # remap's maps stay under SHRT_MAX rows
+    mx, my = (xs - origin[0]).reshape(-1, S), (ys - origin[1]).reshape(-1, S)
+    samp = np.concatenate([cv2.remap(src, mx[i : i + rows], my[i : i + rows], cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE) for i in range(0, len(mx), rows)])  # fmt: skip
+    samp = samp.reshape(K, _N_RAYS, S, 3)
+    col = colors.astype(np.float32)
+    d = np.linalg.norm(samp - col[js][:, None, None], axis=-1)  # K R S
     # The rim is where each ray's colour distance crosses halfway between the disk's inside and what
     # lies beyond it: independent of how far the colours beneath are, and of blur, which keeps the
     # halfway point of a symmetric edge at the true radius.
-    n_in = max(2, int(0.5 * radius / step))
-    i_out = min(len(rho) - 1, int(np.ceil((radius + 2.0) / step)))
-    d_in = d[:, :n_in].mean(axis=1)
-    d_out = d[:, i_out]
+    n_in = max(2, int(0.5 * radius / _STEP))
+    i_out = min(S - 1, int(np.ceil((radius + 2.0) / _STEP)))
+    d_in = d[..., :n_in].mean(axis=-1)
+    d_out = d[..., i_out]
     thr = 0.5 * (d_in + d_out)
-    above = d >= thr[:, None]
-    above[:, :n_in] = False
-    has = above.any(axis=1) & (d_out - d_in > max(0.06, 0.5 * tol)) & (d_in < 2.0 * tol)
-    i1 = np.clip(np.argmax(above, axis=1), 1, len(rho) - 1)
-    k_ = np.arange(_N_RAYS)
-    da, db = d[k_, i1 - 1], d[k_, i1]
+    above = d >= thr[..., None]
+    above[..., :n_in] = False
+    tl = np.asarray(tols, dtype=np.float64)[:, None]
+    has = above.any(axis=-1) & (d_out - d_in > np.maximum(0.06, 0.5 * tl)) & (d_in < 2.0 * tl)
+    i1 = np.clip(np.argmax(above, axis=-1), 1, S - 1)[..., None]  # K R 1
+    da, db = np.take_along_axis(d, i1 - 1, -1)[..., 0], np.take_along_axis(d, i1, -1)[..., 0]
     frac = np.clip((thr - da) / np.maximum(db - da, 1e-6), 0.0, 1.0)
-    re = rho[i1 - 1] + frac * step
-    gs = db - da
+    re = rho[i1[..., 0] - 1] + frac * _STEP
     # what lies just beyond the rim: another joint's colour means an occluding disk
-    io = np.clip(np.round((re + 1.5) / step).astype(int), 0, len(rho) - 1)
-    beyond = samp[np.arange(_N_RAYS), io]  # K 3
-    others = np.delete(colors, j, axis=0).astype(np.float32)
-    if len(others):
-        occluded = np.min(np.linalg.norm(beyond[:, None] - others[None], axis=-1), axis=1) < 1.5 * tol
-    else:
-        occluded = np.zeros(_N_RAYS, dtype=bool)
-    keep = has & (gs > 1e-6) & ~occluded
-    pts = np.stack([centre[0] + np.cos(th) * re, centre[1] + np.sin(th) * re], axis=1)[keep]
-    return pts.astype(np.float64), float(keep.mean())
+    io = np.clip(np.round((re + 1.5) / _STEP).astype(int), 0, S - 1)
+    beyond = np.take_along_axis(samp, io[..., None, None], 2)[:, :, 0]  # K R 3
+    occluded = np.zeros((K, _N_RAYS), dtype=bool)
+    if len(colors) > 1:  # (only rays that found a rim can be dropped: the others are not kept anyway)
+        kk, rr = np.nonzero(has)
+        dc = ((beyond[kk, rr][:, None] - col[None]) ** 2).sum(-1)  # M J, squared
+        dc[np.arange(len(kk)), js[kk]] = np.inf
+        occluded[kk, rr] = dc.min(axis=-1) < (1.5 * tl[kk, 0]) ** 2
+    # as when only the patch around each centre is read: none where that patch leaves the frame
+    H, W = hw
+    R = _ray_reach(radius) + 2
+    ix, iy = centres[:, 0].astype(int), centres[:, 1].astype(int)
+    inside = (np.minimum(W, ix + R + 2) - np.maximum(0, ix - R) >= 2) & (
+        np.minimum(H, iy + R + 2) - np.maximum(0, iy - R) >= 2
+    )
+    pts = np.stack([centres[:, 0, None] + cos * re, centres[:, 1, None] + sin * re], axis=-1)
+    # a rim found beyond the frame's edge is the edge's colour repeated, not the disk's rim
+    ob = pts + 1.5 * np.stack([np.broadcast_to(cos, re.shape), np.broadcast_to(sin, re.shape)], axis=-1)
+    framed = (ob[..., 0] >= 0) & (ob[..., 0] <= W - 1) & (ob[..., 1] >= 0) & (ob[..., 1] <= H - 1)
+    keep = has & (db - da > 1e-6) & ~occluded & inside[:, None] & framed
+    return pts, keep, keep.mean(axis=1)
 
 
-def _fit_circle(pts: np.ndarray, start: np.ndarray, radius: float, free_radius: bool) -> np.ndarray | None:
-    """Gauss-Newton fit of a circle (fixed radius unless free_radius) to rim points (P, 2); a few
-    iterations from the blob centre converge."""
-    cx, cy = float(start[0]), float(start[1])
-    r = float(radius)
-    px, py = pts[:, 0], pts[:, 1]
+def _fit_circles(pts: np.ndarray, keep: np.ndarray, start: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton fits of circles of the known radius to rim points (K, P, 2) where keep (K, P), from
+    start (K, 2): centres (K, 2) and which fits converged (K,); a few iterations from the blob centre do."""
+    cx, cy = start[:, 0].astype(np.float64), start[:, 1].astype(np.float64)
+    K = len(cx)
+    w = keep.astype(np.float64)
+    px, py = pts[..., 0], pts[..., 1]
+    ok = np.ones(K, dtype=bool)
+    act = ok.copy()
     for _ in range(8):
-        vx, vy = px - cx, py - cy
-        dist = np.maximum(np.sqrt(vx * vx + vy * vy), 1e-6)
-        res = dist - r
-        ux, uy = vx / dist, vy / dist  # the Jacobian is -(ux, uy) (and -1 for the radius)
-        if free_radius:
-            Jm = -np.stack([ux, uy, np.ones_like(ux)], axis=1)
-            A = Jm.T @ Jm
-            if abs(np.linalg.det(A)) < 1e-12:
-                return None
-            step = np.linalg.solve(A, -Jm.T @ res)
-            r += step[2]
-        else:
-            a, b, c = (ux * ux).sum(), (ux * uy).sum(), (uy * uy).sum()
-            det = a * c - b * b
-            if abs(det) < 1e-12:
-                return None
-            gx, gy = (ux * res).sum(), (uy * res).sum()  # -J^T res
-            step = ((c * gx - b * gy) / det, (a * gy - b * gx) / det)
-        cx += step[0]
-        cy += step[1]
-        if step[0] * step[0] + step[1] * step[1] < 1e-8:
+        if not act.any():
             break
-    c_ = np.array([cx, cy])
-    if not np.all(np.isfinite(c_)) or np.hypot(cx - start[0], cy - start[1]) > 1.5 * radius:
-        return None
-    return c_
+        vx, vy = px - cx[:, None], py - cy[:, None]
+        dist = np.maximum(np.sqrt(vx * vx + vy * vy), 1e-6)
+        res = dist - radius
+        ux, uy = vx / dist, vy / dist  # the Jacobian is -(ux, uy)
+        a, b, c = (w * ux * ux).sum(1), (w * ux * uy).sum(1), (w * uy * uy).sum(1)
+        det = a * c - b * b
+        sing = act & (np.abs(det) < 1e-12)
+        ok &= ~sing
+        act &= ~sing
+        gx, gy = (w * ux * res).sum(1), (w * uy * res).sum(1)  # -J^T res
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sx, sy = (c * gx - b * gy) / det, (a * gy - b * gx) / det
+        cx, cy = np.where(act, cx + sx, cx), np.where(act, cy + sy, cy)
+        act &= ~(sx * sx + sy * sy < 1e-8)
+    ok &= np.isfinite(cx) & np.isfinite(cy) & (np.hypot(cx - start[:, 0], cy - start[:, 1]) <= 1.5 * radius)
+    return np.stack([cx, cy], axis=1), ok
 
 
 def detect_joints(

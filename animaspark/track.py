@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import find_objects
 
-from .detect import apply_color_map, calibrate_colors, fit_color_map, refine_center
+from .detect import _blob_centre, apply_color_map, calibrate_colors, fit_color_map, refine_center, refine_centers
 from .errors import AnimaSparkError
 from .kinematics import topological
 
@@ -219,7 +219,6 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                 recolored += 1
         labels = _labels(lut, frame)
         core = _interior(labels)
-        counts = np.bincount(core.ravel(), minlength=N + 1)[1:]
         pred = pos + vel
         skel = None  # the chain's prediction, computed when a joint is not where its own motion puts it
         ok = np.isfinite(pred[:, 0])
@@ -238,9 +237,9 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
         for Rw in np.unique(sizes).astype(int):
             sel = np.flatnonzero(sizes == Rw)
             off = np.arange(-Rw, Rw + 1)
-            xs = np.clip(cx[sel, None] + off[None], 0, W - 1)  # n S
-            ys = np.clip(cy[sel, None] + off[None], 0, H - 1)
-            mask = core[ys[:, :, None], xs[:, None, :]] == ids[sel]  # n S S
+            xs, ys = cx[sel, None] + off[None], cy[sel, None] + off[None]  # n S, pixels (may leave the frame)
+            mask = core[np.clip(ys, 0, H - 1)[:, :, None], np.clip(xs, 0, W - 1)[:, None, :]] == ids[sel]  # n S S
+            mask &= ((ys >= 0) & (ys < H))[:, :, None] & ((xs >= 0) & (xs < W))[:, None, :]
             a = mask.sum(axis=(1, 2)).astype(np.float64)
             mx, my = mask.sum(axis=1), mask.sum(axis=2)  # marginals: n S (x), n S (y)
             g_x = (mx * xs).sum(1) / np.maximum(a, 1)
@@ -250,18 +249,26 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             several[sel] = spread > 1.5 * area0[sel] / (2 * np.pi) + 2.0
             # mean shift with a disk kernel: only pixels within a disk radius of the centre count, so
             # a blurred bone or a neighbouring blend of similar colour cannot drag the centre away
+            # (on a crop of each window around the centre that holds every pixel within r_eff of it)
             a_in = a
+            B = min(2 * int(np.ceil(r_eff[sel].max())) + 3, len(off))
+            ob = np.arange(B)
             for _ in range(2):
-                inside = mask & (((xs[:, None, :] - g_x[:, None, None]) ** 2 + (ys[:, :, None] - g_y[:, None, None]) ** 2)
+                u0 = np.clip(np.round(g_x).astype(int) - xs[:, 0] - B // 2, 0, len(off) - B)  # n
+                v0 = np.clip(np.round(g_y).astype(int) - ys[:, 0] - B // 2, 0, len(off) - B)
+                ui, vi = u0[:, None] + ob, v0[:, None] + ob  # n B
+                xc, yc = np.take_along_axis(xs, ui, 1), np.take_along_axis(ys, vi, 1)
+                crop = mask[np.arange(len(sel))[:, None, None], vi[:, :, None], ui[:, None, :]]  # n B B
+                inside = crop & (((xc[:, None, :] - g_x[:, None, None]) ** 2 + (yc[:, :, None] - g_y[:, None, None]) ** 2)
                                  <= (r_eff[sel] ** 2)[:, None, None])  # fmt: skip
                 a_in = inside.sum(axis=(1, 2)).astype(np.float64)
                 okin = a_in > 0
-                g_x = np.where(okin, (inside.sum(axis=1) * xs).sum(1) / np.maximum(a_in, 1), g_x)
-                g_y = np.where(okin, (inside.sum(axis=2) * ys).sum(1) / np.maximum(a_in, 1), g_y)
+                g_x = np.where(okin, (inside.sum(axis=1) * xc).sum(1) / np.maximum(a_in, 1), g_x)
+                g_y = np.where(okin, (inside.sum(axis=2) * yc).sum(1) / np.maximum(a_in, 1), g_y)
             area[sel] = np.where(several[sel], a, a_in)
             gx[sel], gy[sel] = g_x, g_y
-            for k, j in enumerate(sel):
-                windows[int(j)] = (mask[k], int(xs[k, 0]), int(ys[k, 0]))
+            for k in np.flatnonzero(several[sel] & (a > 0)):
+                windows[int(sel[k])] = (mask[k], int(xs[k, 0]), int(ys[k, 0]))
         if t == 0:
             # the disk area this video shows (blur and codecs change it): calibrated on the disks
             # seen whole in frame 0, one factor for all (a covered disk must not set its own)
@@ -274,25 +281,28 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
         boxes = None  # per-label bounding boxes of the frame, computed when a joint must be re-found
         found = np.zeros(N, dtype=bool)
         cen = np.full((N, 2), np.nan)
+        cen0 = np.stack([gx, gy], axis=1)
+        later: list[int] = []  # joints re-found by _reacquire whose centre needs a rim fit
+        for j in windows:
+            # several blobs of this colour in the window: take the one nearest the prediction
+            blob = _nearest_blob(*windows[j], pred[j], cfg.min_area * area0[j])
+            if blob is None:
+                share[j] = 0.0
+            else:
+                cen0[j], share[j] = blob[0], blob[1] / area0[j]
+        f0 = ok & (share >= cfg.min_area)
+        part = np.flatnonzero(f0 & (share < cfg.partial_area))
+        src = np.divide(frame, np.float32(255.0), dtype=np.float32)  # what rim fits sample (once per frame)
+        if len(part):
+            # disks partly covered: the centroid of what shows is off-centre; only a circle fitted to
+            # enough of its free rim gives the centre, else the joint counts as hidden (all at once)
+            c_fit, rim = refine_centers(frame, ref, part, cen0[part], radius, tol[part], src=src)
+            good = rim >= cfg.min_rim
+            cen0[part[good]] = c_fit[good]
+            f0[part[~good]] = False
+            partial_refined += int(good.sum())
         for j in range(N):
-            c = np.array([gx[j], gy[j]])
-            if several[j] and area[j] > 0:
-                # several blobs of this colour in the window: take the one nearest the prediction
-                blob = _nearest_blob(*windows[j], pred[j], cfg.min_area * area0[j])
-                if blob is None:
-                    share[j] = 0.0
-                else:
-                    c, share[j] = blob[0], blob[1] / area0[j]
-            f = ok[j] and share[j] >= cfg.min_area
-            if f and share[j] < cfg.partial_area:
-                # a disk partly covered: the centroid of what shows is off-centre; only a circle fitted
-                # to enough of its free rim gives the centre, else the joint counts as hidden
-                ref_c = refine_center(frame, ref, j, c, radius, tol[j], from_blob=False)
-                if ref_c is not None and ref_c[1] >= cfg.min_rim:
-                    c = ref_c[0]
-                    partial_refined += 1
-                else:
-                    f = False
+            c, f = cen0[j], bool(f0[j])
             if f and t > 0 and math.hypot(*(c - pred[j])) > cfg.max_jump * radius + 2.0 * math.hypot(*vel[j]):
                 f = False  # refuse a jump: a lost joint, not another disk
             if not f and chain and t > 1 and skel is None:
@@ -303,19 +313,21 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                 if c3 is not None:
                     c, share[j], f = c3[0], c3[1] / area0[j], True
                     if share[j] < cfg.partial_area:
-                        ref_c = refine_center(frame, ref, j, c, radius, tol[j], from_blob=False)
-                        if ref_c is not None and ref_c[1] >= cfg.min_rim:
+                        ref_c = refine_center(frame, ref, j, c, radius, tol[j], from_blob=False, src=src)
+                        if ref_c[1] >= cfg.min_rim:
                             c = ref_c[0]
                         else:
                             f = False
-            if not f and counts[j] >= 0.5 * cfg.min_area * area0[j]:
+            if not f:
                 # not where it was predicted, but its colour is in the frame: find that disk (the
                 # colours are unique, so this is the joint, not another one): fast motion, a cut
                 if boxes is None:
                     boxes = find_objects(core, max_label=N)
-                c2 = _reacquire(frame, core, boxes[j], j, ref, radius, tol[j], area0[j], cfg.min_area, pred[j])
+                c2 = _reacquire(core, boxes[j], j, radius, area0[j], cfg.min_area, pred[j])
                 if c2 is not None:
-                    c, f = c2, True
+                    c, f = c2[0], True
+                    if c2[1]:
+                        later.append(j)
                     share[j] = max(share[j], cfg.min_area)
                     reacquired += 1
                     if lost[j] > 0:
@@ -323,6 +335,11 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                     lost[j] = 0
                     pred[j] = c
             found[j], cen[j] = f, c
+        if later:
+            # the re-found disks partly covered: their centres from the rim, all at once (after the
+            # loop: by then nothing else reads them; the chain's prediction was made before any)
+            _refine_reacquired(frame, src, ref, np.array(later), cen, radius, tol)
+            pred[later] = cen[later]
         if t == 0:
             # frame 0 is the detection itself: seen joints sit where they were detected
             found = seen0 & ok
@@ -506,15 +523,18 @@ def _nearest_blob(mask: np.ndarray, x0: int, y0: int, near: np.ndarray, min_area
     return ctr[k], float(areas[k])
 
 
-def _reacquire(frame, labels, box, j, ref, radius, tol, area0, min_area, near) -> np.ndarray | None:
-    """Centre of the disk-sized blob of joint j's colour nearest `near` anywhere in the frame (box:
-    the bounding slices of its label, from scipy.ndimage.find_objects)."""
+def _reacquire(labels, box, j, radius, area0, min_area, near) -> tuple[np.ndarray, bool] | None:
+    """The disk-sized blob of joint j's colour nearest `near` anywhere in the frame (box: the bounding
+    slices of its label, from scipy.ndimage.find_objects): (its centroid, whether the blob is a partly
+    covered disk whose centre needs a rim fit, `_refine_reacquired`), or None."""
     import cv2
 
     if box is None:
         return None
     y0, x0 = box[0].start, box[1].start
     m = (labels[box] == j + 1).astype(np.uint8)  # labels: the interior label map
+    if np.count_nonzero(m) < 0.5 * min_area * area0:
+        return None  # too few pixels of its colour in the whole frame
     n, lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
     if n < 2:
         return None
@@ -526,10 +546,18 @@ def _reacquire(frame, labels, box, j, ref, radius, tol, area0, min_area, near) -
     dist = np.where(disk, np.linalg.norm(ctr - (near if np.all(np.isfinite(near)) else ctr[0]), axis=1), np.inf)
     k = 1 + int(np.argmin(dist))
     guess = np.array([cents[k, 0] + x0, cents[k, 1] + y0])
-    if stats[k, cv2.CC_STAT_AREA] >= 0.95 * area0:
-        return guess  # a whole disk: its centroid is its centre
-    r = refine_center(frame, ref, j, guess, radius, tol)
-    return guess if r is None else r[0]
+    return guess, bool(stats[k, cv2.CC_STAT_AREA] < 0.95 * area0)  # a whole disk: its centroid is its centre
+
+
+def _refine_reacquired(frame, src, ref, js, cen, radius, tol) -> None:
+    """In place on cen (N, 2): each re-found partial disk's centre from the blob of its colour nearest
+    the centroid and the rim (detect.refine_center, batched); the centroid where no blob is found."""
+    starts = [_blob_centre(frame, ref[j], cen[j], radius, tol[j]) for j in js]
+    has = np.array([s is not None for s in starts])
+    if has.any():
+        c, _ = refine_centers(frame, ref, js[has], np.array([s for s in starts if s is not None]), radius,
+                              tol[js[has]], src)  # fmt: skip
+        cen[js[has]] = c
 
 
 def track_lk(

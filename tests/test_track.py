@@ -254,3 +254,42 @@ def test_cotracker3_real_weights(fox_walk):  # pragma: no cover - needs the weig
 def test_unknown_tracker():
     with pytest.raises(AnimaSparkError, match="tracker.name"):
         run_tracker(np.zeros((2, 8, 8, 3), np.uint8), np.ones((1, 3)), np.zeros((1, 2)), 3.0, TrackerConfig(name="x"))
+
+
+def _disks(centres, colors, radius, covered=None, size=(120, 200)):
+    """An anti-aliased image (4x supersampled) of disks at sub-pixel centres on white, pixel (i, j) centred
+    at x = j, y = i (the project's convention); `covered`: an (x, y, colour) disk drawn on top."""
+    H, W = size
+    ss = 4
+    yy, xx = (np.mgrid[0 : H * ss, 0 : W * ss] + 0.5) / ss - 0.5
+    img = np.ones((H * ss, W * ss, 3))
+    for (x, y), c in zip(
+        [*centres, *([covered[:2]] if covered else [])], [*colors, *([covered[2]] if covered else [])]
+    ):
+        img[(xx - x) ** 2 + (yy - y) ** 2 <= radius**2] = c
+    return (img.reshape(H, ss, W, ss, 3).mean((1, 3)) * 255).round().astype(np.uint8)
+
+
+def test_rim_fit_batched_equals_one_by_one_and_finds_centres():
+    """refine_centers (all disks at once, the tracker's path) gives what refine_center gives for each
+    disk alone, and both put the centres of whole and frame-border disks within 0.05 px of the truth
+    (the rays' sub-pixel crossing on an anti-aliased edge), a partly covered one within 0.15 px."""
+    from animaspark.detect import refine_center, refine_centers
+
+    r = 6.0
+    cols = np.array([[0.9, 0.1, 0.1], [0.1, 0.8, 0.2], [0.1, 0.2, 0.9], [0.9, 0.8, 0.1]])
+    true = np.array([[40.3, 50.7], [100.55, 60.2], [160.8, 40.4], [3.4, 90.6]])  # the last cut by the border
+    cover = (100.55 + 1.4 * r, 60.2, [0.8, 0.1, 0.8])  # a magenta disk covering the green one's right side
+    img = _disks(true, cols, r, covered=cover)
+    allc = np.vstack([cols, [cover[2]]])
+    start = true + np.array([[1.5, -1.0], [-2.0, 0.5], [0.8, 1.2], [1.0, 0.0]])
+    js, tol = np.arange(4), np.full(4, 0.15)
+    src = np.divide(img, np.float32(255.0), dtype=np.float32)
+    batched, share = refine_centers(img, allc, js, start, r, tol, src=src)
+    for j in js:
+        one, sh = refine_center(img, allc, j, start[j], r, tol[j], from_blob=False)
+        np.testing.assert_allclose(batched[j], one, atol=1e-9)
+        assert share[j] == pytest.approx(sh)
+    err = np.linalg.norm(batched - true, axis=1)
+    assert err[[0, 2, 3]].max() < 0.05 and err[1] < 0.15, err
+    assert share[0] == 1.0 and 0.4 < share[1] < 0.95  # the covered rim is not used
