@@ -138,7 +138,7 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
     if positions_px is None:
         raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
     return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names,
-                       covered, radius_px, exclude_clip)  # fmt: skip
+                       covered, radius_px, exclude_clip, bone, root_px)  # fmt: skip
 
 
 def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
@@ -250,8 +250,29 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
     return u @ vt
 
 
+def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.ndarray, parents: np.ndarray,
+                      cut: np.ndarray, phi: np.ndarray, bone: np.ndarray | None, root_px: np.ndarray,
+                      planar_pos: np.ndarray, n: np.ndarray) -> np.ndarray:  # fmt: skip
+    """(T, J, 3): the planar lift's joints with their in-plane positions from the 2D skeleton solve run
+    again with the translated bones (cut, J) free: each becomes a root of its own subtree, placed by
+    its disk, so the solve no longer bends the bones around it to fake the translation."""
+    from .solve2d import Skeleton2D, solve_skeleton, x_from_angles
+
+    sub = np.where(cut, -1, parents)
+    base_px = camera.project(x0)[0]
+    sk = Skeleton2D.build(base_px, sub)
+    rpx = np.array(root_px, dtype=np.float64, copy=True)
+    rpx[:, cut] = np.nan_to_num(px[:, cut] - base_px[cut])
+    obs = np.where(seen[..., None], px, np.nan)
+    sol = solve_skeleton(obs, seen.astype(np.float64), base_px, sub, x_from_angles(sk, phi, bone, rpx), skeleton=sk)
+    q = x0[None] + camera.pixel_delta_to_world(sol.positions_px - base_px[None])
+    q -= (q @ n)[..., None] * n
+    return q + (planar_pos @ n)[..., None] * n
+
+
 def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
-               bones: np.ndarray, deep: np.ndarray, stretchy: np.ndarray, n: np.ndarray) -> np.ndarray:  # fmt: skip
+               bones: np.ndarray, deep: np.ndarray, stretchy: np.ndarray, n: np.ndarray,
+               planar0: np.ndarray) -> np.ndarray:  # fmt: skip
     """(T, J, 3) world joint positions of the depth lift. Along the view axis n every joint is its
     parent's depth plus its bone's (bones, T J 3). In the image plane:
       - roots and translated bones (stretchy, J) sit where their disks were measured (px, T J 2):
@@ -261,9 +282,10 @@ def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera,
       - a depth bone (deep, T J) and every joint below one: parent + the bone's measured in-plane part;
       - every other joint: where the planar lift puts it (its solve fits all the disks at once, a
         better planar estimate than any single bone's measured direction).
-    Where a root's or translated bone's disk was not seen (seen, T J), it keeps the planar lift's
-    position plus the offset to the measured one interpolated from the frames where it was seen (none:
-    the planar lift's)."""
+    Where a root's or translated bone's disk was not seen (seen, T J: hidden, or out of reach of the
+    planar lift's position), it keeps the planar lift's position (planar0, T J 3: the first, rigid
+    solve's; planar_pos may be the translated solve's) plus the offset to the measured one
+    interpolated from the frames where it was seen (none: the planar lift's)."""
     T, J = deep.shape
     meas = x0[None] + camera.pixel_delta_to_world(px - px[:1])  # T J 3: in plane, base depth
     t = np.arange(T)
@@ -271,8 +293,8 @@ def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera,
         ok = seen[:, j] & np.isfinite(meas[:, j]).all(-1)
         if ok.all():
             continue
-        off = meas[:, j] - planar_pos[:, j]
-        meas[:, j] = planar_pos[:, j]
+        off = meas[:, j] - planar0[:, j]
+        meas[:, j] = planar0[:, j]
         if ok.any():
             meas[:, j] += np.stack([np.interp(t, t[ok], off[ok, k]) for k in range(3)], -1)
 
@@ -299,7 +321,8 @@ def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera,
 def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
                 valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
-                radius_px: float = 0.0, exclude_clip: str = "") -> LiftResult:  # fmt: skip
+                radius_px: float = 0.0, exclude_clip: str = "", bone: np.ndarray | None = None,
+                root_px: np.ndarray | None = None) -> LiftResult:  # fmt: skip
     T, J = phi.shape
     names = names or [str(j) for j in range(J)]
     n_axis = np.cross(camera.right, camera.up)
@@ -312,6 +335,8 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     b0[parents < 0] = 0.0
     length = np.linalg.norm(b0, axis=-1)
     px = np.asarray(positions_px, dtype=np.float64)
+    planar_world = rig.world(planar.local)  # T Nn 4 4
+    planar_pos = rig.joint_positions(planar_world)[:, joints]
     uv = camera.pixel_delta_to_world(px - px[:, par])  # T J 3
     uv[:, parents < 0] = 0.0
     known = np.isfinite(uv).all(-1)  # T J: both ends ever seen
@@ -325,8 +350,6 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         hint = dp.overlap_hint(px, covered, parents, radius_px)
         info_hints = int((hint != 0).sum())
     bd, guess = dp.bone_vectors(uv, b0, n_axis, length, hint=hint, noise=noise * length)
-    planar_world = rig.world(planar.local)  # T Nn 4 4
-    planar_pos = rig.joint_positions(planar_world)[:, joints]
     bp = planar_pos - planar_pos[:, par]
     info: dict = {"mode": cfg.mode}
     if hint is not None:
@@ -334,6 +357,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     if cfg.mode == "depth":
         w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
         stretchy = np.zeros(J, bool)
+        rs = np.zeros(J)
     else:
         rs = dp.rig_stretch(rig, joints, parents, exclude=exclude_clip) if rig.clips else np.zeros(J)
         st, loose = rs > cfg.translate_stretch, rs > cfg.rig_stretch
@@ -352,14 +376,57 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         info["drift_level"] = ch.drift_level
     w = np.where(known, w, 0.0)
     stretchy &= known.all(0)
+    # the 2D solve keeps every bone at its base-image length: where the clip translates one (a hip
+    # bobbing off the root, IK feet), it moves the root and bends the bones around it to fit. Solved
+    # again with those bones free (each one's disk seen in most frames places its subtree), every
+    # planar bone's in-plane part comes from a solve that does not have to fake the translation.
+    # Roots and translated joints are placed by their disks (_positions): only where a disk lies within
+    # reach of the planar lift's position (world units: two disk radii, plus the translations the rig's
+    # clips show on the way (their bones' length range), plus for a root half its longest bone: the
+    # rigid solve shifts a root that far to fit foreshortened children); farther, the tracker lost or
+    # swapped the disk.
+    margin = 2.0 * max(radius_px, 4.0) * camera.alpha
+    reach = np.where(parents < 0, margin, 0.0)
+    for c in np.flatnonzero(parents >= 0):
+        if parents[parents[c]] < 0:
+            reach[parents[c]] = max(reach[parents[c]], margin + 0.5 * length[c])
+    for j in topological(parents):
+        if parents[j] >= 0 and stretchy[j]:
+            reach[j] = rs[j] * length[j] + margin
+            if parents[parents[j]] < 0:
+                reach[parents[j]] = max(reach[parents[j]], reach[j] + 0.5 * length[j])
+    for j in topological(parents):
+        if parents[j] >= 0 and stretchy[j]:
+            reach[j] += reach[parents[j]]
+    placed = (parents < 0) | stretchy
+    gap = x0[None] + camera.pixel_delta_to_world(px - px[:1]) - planar_pos
+    gap = np.linalg.norm(gap - (gap @ n_axis)[..., None] * n_axis, axis=-1)
+    seen = seen & ~(placed[None] & ~(gap <= reach[None]))
+    info["disks_out_of_reach"] = int((placed[None] & ~(gap <= reach[None]) & np.isfinite(gap)).sum())
+    # a translated bone whose disk is seen in less than half the frames has too little evidence for a
+    # translation: it stays the planar lift's rigid bone
+    rare = stretchy & (seen.mean(0) < 0.5)
+    stretchy &= ~rare
+    for j in np.flatnonzero(rare):
+        info["planar_bones"][names[j]] = "its length varies in the rig's clips, but its disk is seen in too few frames"
+    info["translated_bones"] = [names[j] for j in np.flatnonzero(stretchy)]
+    cut = stretchy.copy()
+    planar0 = planar_pos
+    if cut.any() and root_px is not None:
+        planar_pos = _translated_solve(px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis)
+        bp = planar_pos - planar_pos[:, par]
+        info["solved_again"] = [names[j] for j in np.flatnonzero(cut)]
     bones = dp.mix(bd, bp, w, length)
     bones[:, stretchy] = uv[:, stretchy] + (b0[stretchy] @ n_axis)[None, :, None] * n_axis
     lifted = (w > 0) | stretchy[None]
+    if "solved_again" in info:
+        lifted |= (parents >= 0)[None]  # every bone's rotation follows the new solve
     info["depth_share"] = float((w > 0)[:, parents >= 0].mean()) if (parents >= 0).any() else 0.0
     if not lifted.any():
         planar.info = info
         return planar
-    X = _positions(x0, px, seen, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis)
+    X = _positions(x0, px, seen, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis,
+                   planar0)  # fmt: skip
     # world rotation change per drawn joint, parents first
     children: list[list[int]] = [[] for _ in range(J)]
     for c in np.flatnonzero(parents >= 0):
