@@ -249,7 +249,7 @@ def _rim_points(src, origin, hw, colors, js, centres, radius, tols) -> tuple[np.
                                      borderMode=cv2.BORDER_REPLICATE) for i in range(0, len(mx), rows)])  # fmt: skip
     samp = samp.reshape(K, _N_RAYS, S, 3)
     col = colors.astype(np.float32)
-    d = np.linalg.norm(samp - col[js][:, None, None], axis=-1)  # K R S
+    d = np.sqrt(_sq_dist(samp, col[js][:, None, None]))  # K R S
     # The rim is where each ray's colour distance crosses halfway between the disk's inside and what
     # lies beyond it: independent of how far the colours beneath are, and of blur, which keeps the
     # halfway point of a symmetric edge at the true radius.
@@ -272,7 +272,7 @@ def _rim_points(src, origin, hw, colors, js, centres, radius, tols) -> tuple[np.
     occluded = np.zeros((K, _N_RAYS), dtype=bool)
     if len(colors) > 1:  # (only rays that found a rim can be dropped: the others are not kept anyway)
         kk, rr = np.nonzero(has)
-        dc = ((beyond[kk, rr][:, None] - col[None]) ** 2).sum(-1)  # M J, squared
+        dc = _sq_dist(beyond[kk, rr][:, None], col[None])  # M J
         dc[np.arange(len(kk)), js[kk]] = np.inf
         occluded[kk, rr] = dc.min(axis=-1) < (1.5 * tl[kk, 0]) ** 2
     # as when only the patch around each centre is read: none where that patch leaves the frame
@@ -288,6 +288,13 @@ def _rim_points(src, origin, hw, colors, js, centres, radius, tols) -> tuple[np.
     framed = (ob[..., 0] >= 0) & (ob[..., 0] <= W - 1) & (ob[..., 1] >= 0) & (ob[..., 1] <= H - 1)
     keep = has & (db - da > 1e-6) & ~occluded & inside[:, None] & framed
     return pts, keep, keep.mean(axis=1)
+
+
+def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared RGB distances of broadcast (..., 3) arrays, channel by channel (numpy's reductions over a
+    last axis of 3 are slow; the sum is in the same order, so the same floats)."""
+    d0, d1, d2 = a[..., 0] - b[..., 0], a[..., 1] - b[..., 1], a[..., 2] - b[..., 2]
+    return d0 * d0 + d1 * d1 + d2 * d2
 
 
 def _fit_circles(pts: np.ndarray, keep: np.ndarray, start: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
