@@ -318,6 +318,46 @@ def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera,
     return X
 
 
+def _lost_disks(px: np.ndarray, x0: np.ndarray, planar_pos: np.ndarray, camera: Camera, parents: np.ndarray,
+                rs: np.ndarray, stretchy: np.ndarray, length: np.ndarray,
+                radius_px: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """px (T, J, 2) with the samples of roots and translated joints (stretchy, J) whose disk lies out of
+    reach of the planar lift's joint (planar_pos, T J 3) refilled by interpolation in time, and (T, J)
+    bool: those samples. These disks place joints directly (_positions) and every bone hanging from
+    them reads its length off them; the planar solve's robust fit is the reference. Reach (world
+    units): two disk radii, plus the translations the rig's clips show on the way (rs x length: their
+    bones' length range), plus for a root half its longest bone (the rigid solve shifts a root that
+    far to fit foreshortened children); farther, the tracker lost or swapped the disk. Roots without
+    bones are left alone."""
+    T, J = px.shape[:2]
+    margin = 2.0 * max(radius_px, 4.0) * camera.alpha
+    reach = np.where(parents < 0, margin, 0.0)
+    for c in np.flatnonzero(parents >= 0):
+        if parents[parents[c]] < 0:
+            extra = rs[c] * length[c] if stretchy[c] else 0.0
+            reach[parents[c]] = max(reach[parents[c]], margin + 0.5 * length[c] + extra)
+    for j in topological(parents):
+        if parents[j] >= 0 and stretchy[j]:
+            reach[j] = reach[parents[j]] + rs[j] * length[j] + margin
+    # a root with no bones (an IK target) has nothing the solve fits it against but its own disk,
+    # smoothed: no reference to call its disk lost by
+    placed = ((parents < 0) & np.isin(np.arange(J), parents)) | stretchy
+    d = x0[None] + camera.pixel_delta_to_world(px - px[:1]) - planar_pos
+    n = np.cross(camera.right, camera.up)
+    n /= np.linalg.norm(n)
+    gap = np.linalg.norm(d - (d @ n)[..., None] * n, axis=-1)
+    lost = placed[None] & np.isfinite(gap) & (gap > reach[None])
+    out = px.copy()
+    t = np.arange(T)
+    for j in np.flatnonzero(lost.any(0)):
+        keep = np.isfinite(px[:, j]).all(-1) & ~lost[:, j]
+        if keep.sum() < 2:
+            continue
+        for k in range(2):
+            out[lost[:, j], j, k] = np.interp(t[lost[:, j]], t[keep], px[keep, j, k])
+    return out, lost
+
+
 def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
                 valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
@@ -337,6 +377,11 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     px = np.asarray(positions_px, dtype=np.float64)
     planar_world = rig.world(planar.local)  # T Nn 4 4
     planar_pos = rig.joint_positions(planar_world)[:, joints]
+    auto = cfg.mode == "auto"
+    rs = dp.rig_stretch(rig, joints, parents, exclude=exclude_clip) if auto and rig.clips else np.zeros(J)
+    px, lost = _lost_disks(px, x0, planar_pos, camera, parents, rs, rs > cfg.translate_stretch, length, radius_px)
+    if valid is not None:
+        valid = valid & ~lost
     uv = camera.pixel_delta_to_world(px - px[:, par])  # T J 3
     uv[:, parents < 0] = 0.0
     known = np.isfinite(uv).all(-1)  # T J: both ends ever seen
@@ -351,15 +396,13 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         info_hints = int((hint != 0).sum())
     bd, guess = dp.bone_vectors(uv, b0, n_axis, length, hint=hint, noise=noise * length)
     bp = planar_pos - planar_pos[:, par]
-    info: dict = {"mode": cfg.mode}
+    info: dict = {"mode": cfg.mode, "disks_lost": int(lost.sum())}
     if hint is not None:
         info["depth_order_hints"] = info_hints
-    if cfg.mode == "depth":
+    if not auto:
         w = np.where((parents >= 0) & (length > 0), 1.0, 0.0)[None].repeat(T, 0)
         stretchy = np.zeros(J, bool)
-        rs = np.zeros(J)
     else:
-        rs = dp.rig_stretch(rig, joints, parents, exclude=exclude_clip) if rig.clips else np.zeros(J)
         st, loose = rs > cfg.translate_stretch, rs > cfg.rig_stretch
         r0 = np.linalg.norm(b0 - (b0 @ n_axis)[:, None] * n_axis, axis=-1) / np.maximum(length, 1e-12)
         if cfg.max_noise_px > 0:
@@ -380,35 +423,14 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     # bobbing off the root, IK feet), it moves the root and bends the bones around it to fit. Solved
     # again with those bones free (each one's disk seen in most frames places its subtree), every
     # planar bone's in-plane part comes from a solve that does not have to fake the translation.
-    # Roots and translated joints are placed by their disks (_positions): only where a disk lies within
-    # reach of the planar lift's position (world units: two disk radii, plus the translations the rig's
-    # clips show on the way (their bones' length range), plus for a root half its longest bone: the
-    # rigid solve shifts a root that far to fit foreshortened children); farther, the tracker lost or
-    # swapped the disk.
-    margin = 2.0 * max(radius_px, 4.0) * camera.alpha
-    reach = np.where(parents < 0, margin, 0.0)
-    for c in np.flatnonzero(parents >= 0):
-        if parents[parents[c]] < 0:
-            reach[parents[c]] = max(reach[parents[c]], margin + 0.5 * length[c])
-    for j in topological(parents):
-        if parents[j] >= 0 and stretchy[j]:
-            reach[j] = rs[j] * length[j] + margin
-            if parents[parents[j]] < 0:
-                reach[parents[j]] = max(reach[parents[j]], reach[j] + 0.5 * length[j])
-    for j in topological(parents):
-        if parents[j] >= 0 and stretchy[j]:
-            reach[j] += reach[parents[j]]
-    placed = (parents < 0) | stretchy
-    gap = x0[None] + camera.pixel_delta_to_world(px - px[:1]) - planar_pos
-    gap = np.linalg.norm(gap - (gap @ n_axis)[..., None] * n_axis, axis=-1)
-    seen = seen & ~(placed[None] & ~(gap <= reach[None]))
-    info["disks_out_of_reach"] = int((placed[None] & ~(gap <= reach[None]) & np.isfinite(gap)).sum())
     # a translated bone whose disk is seen in less than half the frames has too little evidence for a
     # translation: it stays the planar lift's rigid bone
     rare = stretchy & (seen.mean(0) < 0.5)
     stretchy &= ~rare
     for j in np.flatnonzero(rare):
-        info["planar_bones"][names[j]] = "its length varies in the rig's clips, but its disk is seen in too few frames"
+        info.setdefault("planar_bones", {})[names[j]] = (
+            "its length varies in the rig's clips; its disk is seen in too few frames"
+        )
     info["translated_bones"] = [names[j] for j in np.flatnonzero(stretchy)]
     cut = stretchy.copy()
     planar0 = planar_pos
