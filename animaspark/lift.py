@@ -118,7 +118,8 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
          phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig | None = None,
          bone: np.ndarray | None = None, positions_px: np.ndarray | None = None,
          valid: np.ndarray | None = None, names: list[str] | None = None,
-         covered: np.ndarray | None = None, radius_px: float = 0.0, exclude_clip: str = "") -> LiftResult:  # fmt: skip
+         covered: np.ndarray | None = None, radius_px: float = 0.0, exclude_clip: str = "",
+         confidence: np.ndarray | None = None) -> LiftResult:  # fmt: skip
     """See the module docstring. joints: (J,) rig joint indices of the drawn skeleton, parents (J,);
     bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets; positions_px
     (T, J, 2): the measured 2D joints in pixels (x right, y down; `measured_positions`), needed by
@@ -138,7 +139,7 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
     if positions_px is None:
         raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
     return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names,
-                       covered, radius_px, exclude_clip, bone, root_px)  # fmt: skip
+                       covered, radius_px, exclude_clip, bone, root_px, confidence)  # fmt: skip
 
 
 def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
@@ -252,10 +253,11 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
 
 def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.ndarray, parents: np.ndarray,
                       cut: np.ndarray, phi: np.ndarray, bone: np.ndarray | None, root_px: np.ndarray,
-                      planar_pos: np.ndarray, n: np.ndarray) -> np.ndarray:  # fmt: skip
-    """(T, J, 3): the planar lift's joints with their in-plane positions from the 2D skeleton solve run
-    again with the translated bones (cut, J) free: each becomes a root of its own subtree, placed by
-    its disk, so the solve no longer bends the bones around it to fake the translation."""
+                      planar_pos: np.ndarray, n: np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """(T, J, 3): the planar lift's joints, those of the translated bones' (cut, J) subtrees with their
+    in-plane positions from the 2D skeleton solve run again with those bones free: each becomes a
+    root of its own subtree, placed by its disk, so the solve no longer bends the bones around it to
+    fake the translation."""
     from .solve2d import Skeleton2D, solve_skeleton, x_from_angles
 
     sub = np.where(cut, -1, parents)
@@ -264,10 +266,20 @@ def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.n
     rpx = np.array(root_px, dtype=np.float64, copy=True)
     rpx[:, cut] = np.nan_to_num(px[:, cut] - base_px[cut])
     obs = np.where(seen[..., None], px, np.nan)
-    sol = solve_skeleton(obs, seen.astype(np.float64), base_px, sub, x_from_angles(sk, phi, bone, rpx), skeleton=sk)
+    w = seen.astype(np.float64)
+    if confidence is not None:  # as kinematics weighs the disks
+        w *= np.clip(np.nan_to_num(confidence), 0.05, 1.0)
+    sol = solve_skeleton(obs, w, base_px, sub, x_from_angles(sk, phi, bone, rpx), skeleton=sk)
     q = x0[None] + camera.pixel_delta_to_world(sol.positions_px - base_px[None])
     q -= (q @ n)[..., None] * n
-    return q + (planar_pos @ n)[..., None] * n
+    q += (planar_pos @ n)[..., None] * n
+    # only the translated subtrees take the new solve: the rest of the skeleton lost the bones that
+    # held its joints (a root left with a few IK feet would turn with their disks)
+    below = cut.copy()
+    for j in topological(parents):
+        if parents[j] >= 0:
+            below[j] |= below[parents[j]]
+    return np.where(below[None, :, None], q, planar_pos)
 
 
 def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
@@ -362,7 +374,7 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
                 phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
                 valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
                 radius_px: float = 0.0, exclude_clip: str = "", bone: np.ndarray | None = None,
-                root_px: np.ndarray | None = None) -> LiftResult:  # fmt: skip
+                root_px: np.ndarray | None = None, confidence: np.ndarray | None = None) -> LiftResult:  # fmt: skip
     T, J = phi.shape
     names = names or [str(j) for j in range(J)]
     n_axis = np.cross(camera.right, camera.up)
@@ -435,7 +447,8 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     cut = stretchy.copy()
     planar0 = planar_pos
     if cut.any() and root_px is not None:
-        planar_pos = _translated_solve(px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis)
+        planar_pos = _translated_solve(px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis,
+                                       confidence)  # fmt: skip
         bp = planar_pos - planar_pos[:, par]
         info["solved_again"] = [names[j] for j in np.flatnonzero(cut)]
     bones = dp.mix(bd, bp, w, length)
@@ -554,7 +567,8 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
             t0 = time.perf_counter()
             res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),
                        kin.bone, positions_px=pos, valid=tr.visibility, covered=tr.estimated,
-                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]), exclude_clip=ctx.case.clip)  # fmt: skip
+                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]), exclude_clip=ctx.case.clip,
+                       confidence=tr.confidence)  # fmt: skip
             out[f"lift_{m}_s"] = time.perf_counter() - t0
             out[f"recovery_{m}"] = rec(rig.joint_positions(rig.world(res.local))[:, ctx.joints][:, keep])
             if m == "auto":
