@@ -406,6 +406,13 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     if covered is not None and radius_px > 0 and cfg.depth_order:
         hint = dp.overlap_hint(px, covered, parents, radius_px)
         info_hints = int((hint != 0).sum())
+    # frames where a bone's ends were not seen carry no evidence of its length: the sign's continuity
+    # (and depth mode) read it interpolated from the frames around them instead
+    t = np.arange(T)
+    for j in np.flatnonzero((parents >= 0) & valid.any(0) & ~valid.all(0)):
+        ok = valid[:, j]
+        for k in range(3):
+            uv[~ok, j, k] = np.interp(t[~ok], t[ok], uv[ok, j, k])
     bd, guess = dp.bone_vectors(uv, b0, n_axis, length, hint=hint, noise=noise * length)
     bp = planar_pos - planar_pos[:, par]
     info: dict = {"mode": cfg.mode, "disks_lost": int(lost.sum())}
