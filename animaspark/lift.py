@@ -51,6 +51,9 @@ from .rig import Rig
 from .transforms import axis_angle_to_mat, rotation_part
 
 LIFT_MODES = ("planar", "depth", "auto")
+# Gauss-Newton steps of the second 2D solve (depth/auto, translated bones free): it starts from the
+# first solve's angles; on the wide round trip 2 steps recover what 5 do (within 0.001), at 2/5 the time
+SECOND_SOLVE_ITERATIONS = 2
 
 
 @dataclass
@@ -71,7 +74,9 @@ class LiftConfig:
     k_noise: float = 2.0
     stretch: float = 0.06  # auto: image length above (1 + stretch) x the 3D length: not rigid
     drift_share: float = 0.5  # auto: the safety rule (depth.AutoRule)
-    noise_px: float = 0.2  # auto: the least tracking noise assumed per joint (pixels)
+    # auto: the least tracking noise assumed per joint (pixels): the centre accuracy of a disk in a
+    # compressed frame; the measured noise (second differences) misses smooth errors such as H.264's
+    noise_px: float = 0.5
     # auto: joints noisier than this (pixels) carry no depth and no translation; 0: off (the default:
     # the noise estimate also sees fast motion, and the benchmark lost more than it gained with it)
     max_noise_px: float = 0.0
@@ -258,28 +263,34 @@ def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.n
     in-plane positions from the 2D skeleton solve run again with those bones free: each becomes a
     root of its own subtree, placed by its disk, so the solve no longer bends the bones around it to
     fake the translation."""
-    from .solve2d import Skeleton2D, solve_skeleton, x_from_angles
+    from .solve2d import Skeleton2D, SolveConfig, solve_skeleton, x_from_angles
 
-    sub = np.where(cut, -1, parents)
-    base_px = camera.project(x0)[0]
-    sk = Skeleton2D.build(base_px, sub)
-    rpx = np.array(root_px, dtype=np.float64, copy=True)
-    rpx[:, cut] = np.nan_to_num(px[:, cut] - base_px[cut])
-    obs = np.where(seen[..., None], px, np.nan)
-    w = seen.astype(np.float64)
-    if confidence is not None:  # as kinematics weighs the disks
-        w *= np.clip(np.nan_to_num(confidence), 0.05, 1.0)
-    sol = solve_skeleton(obs, w, base_px, sub, x_from_angles(sk, phi, bone, rpx), skeleton=sk)
-    q = x0[None] + camera.pixel_delta_to_world(sol.positions_px - base_px[None])
-    q -= (q @ n)[..., None] * n
-    q += (planar_pos @ n)[..., None] * n
-    # only the translated subtrees take the new solve: the rest of the skeleton lost the bones that
-    # held its joints (a root left with a few IK feet would turn with their disks)
+    # only the translated subtrees are solved again (and take the new solve): the rest of the skeleton
+    # would lose the bones that held its joints (a root left with a few IK feet turns with their disks)
     below = cut.copy()
     for j in topological(parents):
         if parents[j] >= 0:
             below[j] |= below[parents[j]]
-    return np.where(below[None, :, None], q, planar_pos)
+    idx = np.flatnonzero(below)
+    remap = -np.ones(len(parents), dtype=np.int64)
+    remap[idx] = np.arange(len(idx))
+    sub = np.where(cut[idx], -1, remap[np.maximum(parents[idx], 0)])
+    base_px = camera.project(x0[idx])[0]
+    sk = Skeleton2D.build(base_px, sub)
+    rpx = np.zeros((len(px), len(idx), 2))
+    rpx[:, cut[idx]] = np.nan_to_num(px[:, idx][:, cut[idx]] - base_px[cut[idx]])
+    ok = seen[:, idx]
+    obs = np.where(ok[..., None], px[:, idx], np.nan)
+    w = ok.astype(np.float64)
+    if confidence is not None:  # as kinematics weighs the disks
+        w *= np.clip(np.nan_to_num(confidence[:, idx]), 0.05, 1.0)
+    x_init = x_from_angles(sk, phi[:, idx], None if bone is None else bone[:, idx], rpx)
+    sol = solve_skeleton(obs, w, base_px, sub, x_init, SolveConfig(iterations=SECOND_SOLVE_ITERATIONS), skeleton=sk)
+    q = x0[idx][None] + camera.pixel_delta_to_world(sol.positions_px - base_px[None])
+    q -= (q @ n)[..., None] * n
+    out = planar_pos.copy()
+    out[:, idx] = q + (planar_pos[:, idx] @ n)[..., None] * n
+    return out
 
 
 def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
