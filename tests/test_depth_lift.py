@@ -330,3 +330,70 @@ def test_rig_stretch_leaves_out_the_clip_the_video_shows():
         want = np.max(others, axis=0) if others else np.zeros(len(idx))
         np.testing.assert_allclose(dp.rig_stretch(rig, idx, par, exclude=name), want, atol=1e-12)
     np.testing.assert_allclose(dp.rig_stretch(rig, idx, par), np.max(list(per_clip.values()), axis=0), atol=1e-12)
+
+
+def _hop(T: int = 17, rise: float = 0.25):
+    """The cactus's Body (its Root's child, translated off it in the rig's own clips: a jump) lifted
+    straight up by `rise` x the skeleton's size and back, its whole subtree with it; Root and the feet
+    (IK targets under Root) stay. Returns the rig, the drawn skeleton, the camera, gt (T J 3), px."""
+    rig, idx, par, cam = _setup("cactus_meshopt.glb")
+    p0 = rig.joint_positions(rig.world(rig.rest_local))[idx]
+    names = [rig.node_names[rig.joint_nodes[j]] for j in idx]
+    body = names.index("Body")
+    sub = np.zeros(len(idx), bool)
+    sub[body] = True
+    for j in dp.topological(par):
+        if par[j] >= 0:
+            sub[j] |= sub[par[j]]
+    lift_by = rise * np.ptp(p0, axis=0).max() * np.sin(np.linspace(0, np.pi, T)) ** 2
+    gt = np.repeat(p0[None], T, 0)
+    gt[:, sub] += lift_by[:, None, None] * cam.up
+    px, _ = cam.project(gt)
+    return rig, idx, par, cam, gt, px, names
+
+
+def test_translated_bone_moves_its_subtree_and_the_root_stays_on_its_disk():
+    """With fixed 2D bone lengths the skeleton solve cannot translate Body off Root: it moves Root up
+    and bends the bones near it. The depth lift places Root and the translated Body at their disks and
+    solves Body's subtree again with Body free: every joint comes back, where the planar lift is off."""
+    rig, idx, par, cam, gt, px, names = _hop()
+    kin = solve_kinematics(px, np.ones(px.shape[:2], bool), px[0], par, KinematicsConfig(solver="skeleton"))
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px)
+    res = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=px, names=names)
+    planar = lift(*args, LiftConfig(mode="planar"), kin.bone)
+    scale = np.ptp(gt[0], axis=0).max()
+    err = np.linalg.norm(rig.joint_positions(rig.world(res.local))[:, idx] - gt, axis=-1) / scale
+    err_planar = np.linalg.norm(rig.joint_positions(rig.world(planar.local))[:, idx] - gt, axis=-1) / scale
+    assert "Body" in res.info["translated_bones"] and "Body" in res.info["solved_again"]
+    # Shoulder.L is translated too (the rig stretches it a little): its disk is judged against the
+    # first solve's position, which the hop moved by more than its own reach, so part of the left arm
+    # keeps the planar lift's place (known: the reach does not add up along translated chains)
+    arm = np.zeros(len(idx), bool)
+    arm[names.index("Shoulder.L")] = True
+    for j in dp.topological(par):
+        if par[j] >= 0:
+            arm[j] |= arm[par[j]]
+    assert err[:, ~arm].mean() < 0.002 and err[:, ~arm & ~np.isin(names, ["Foot.L", "Foot.R"])].max() < 0.005
+    assert err[:, arm].mean() < 0.6 * err_planar[:, arm].mean()
+    assert err_planar[:, par < 0].max() > 0.05, "the planar solve moved the root off its disk"
+    assert err_planar.mean() > 3 * err.mean()
+
+
+def test_a_lost_root_disk_is_refilled_before_any_bone_reads_it():
+    """The tracker loses the cactus's Root for two frames (its disk reported 300 px off, a swap):
+    depth/auto leave those samples out (report.json's lift.disks_lost) instead of putting the root
+    there and reading the bones from it."""
+    rig, idx, par, cam, gt, px, names = _hop()
+    root = int(np.flatnonzero(par < 0)[0])
+    bad = px.copy()
+    bad[8:10, root] += [300.0, 60.0]
+    vis = np.ones(px.shape[:2], bool)
+    kin = solve_kinematics(bad, vis, px[0], par, KinematicsConfig(solver="skeleton"))
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px)
+    res = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=bad, valid=vis)
+    clean = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=px, valid=vis)
+    assert res.info["disks_lost"] == clean.info["disks_lost"] + 2  # (the hop itself loses Shoulder.L a few times)
+    scale = np.ptp(gt[0], axis=0).max()
+    err = np.linalg.norm(rig.joint_positions(rig.world(res.local))[:, idx] - gt, axis=-1) / scale
+    raw = np.hypot(300.0, 60.0) * cam.alpha / scale  # where the lost disk would have put the root
+    assert err.mean() < 0.005 and err[8:10, root].max() < 0.1 * raw
