@@ -55,7 +55,7 @@ def main() -> None:
     ap.add_argument("--trackers", default="color,gt", help="color, lk, gt (perfect tracker)")
     # defaults: what infer.py runs (configs/kinematics/default.yaml, configs/lift/default.yaml)
     ap.add_argument("--solver", default="skeleton", help="kinematics.solver (empty: the library's default, direct)")
-    ap.add_argument("--lift", default="planar", choices=["planar", "depth", "auto"], help="lift.mode of the rows")
+    ap.add_argument("--lift", default="auto", choices=["planar", "depth", "auto"], help="lift.mode of the rows")
     ap.add_argument("--lift-compare", default="", help="also lift every row with these modes (e.g. auto,depth): "
                     "columns recovery_<mode>, oracle_auto (animaspark/lift.py lift_columns)")  # fmt: skip
     ap.add_argument("--sigma", type=float, default=None, help="kinematics.sigma (default: the config's)")

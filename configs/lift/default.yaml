@@ -7,11 +7,13 @@ branch_offsets: true
 # planar: the paper's view-axis lift (ablation) | depth: every bone's view-axis component from its
 # foreshortening (image length vs 3D length, sign by continuity from the base pose) | auto: depth
 # only where a rigid bone, long in pixels, is clearly foreshortened; planar elsewhere; bones whose
-# length varies move by translation (animaspark/lift.py, animaspark/depth.py)
-# planar is the default: on the wide round trip (84 clips, skeleton solver) auto recovers less than planar
-# once it may not read the clip the video shows (clean, colour tracker: 0.642 vs 0.731; perfect tracker:
-# 0.676 vs 0.762). Its earlier gain came from the evaluated clip's own bone lengths. See README.
-mode: planar
+# length varies move by translation, their subtrees solved again in 2D with those bones free
+# (animaspark/lift.py, animaspark/depth.py)
+# auto is the default: on the wide round trip (84 clips over 23 rigs, skeleton solver, the rig's
+# stretch table without the evaluated clip) it beats planar at every rung with no clip worse by more
+# than 0.03: clean 0.786 vs 0.731 (colour tracker), 0.829 vs 0.762 (perfect tracker); h264:30+blur:1
+# 0.779 vs 0.722; h264:36+blur:2+color:10 0.638 vs 0.589. See README.
+mode: auto
 # auto: bones whose 3D length varies by more than this share over the rig's own clips are not rigid
 rig_stretch: 0.005
 translate_stretch: 0.05  # auto: ... and by more than this: the bone moves by translation (IK targets, bobbing hips)
@@ -20,6 +22,6 @@ margin: 0.02        # auto: depth where the image length moved from the base pos
 k_noise: 2.0        # auto: noise = max(tracking noise, drift: how far image lengths exceed the 3D length)
 stretch: 0.06       # auto: image length above (1 + stretch) x 3D length somewhere: not rigid
 drift_share: 0.5    # auto, the safety rule: drift > drift_share x the foreshortening read: planar
-noise_px: 0.2       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts)
+noise_px: 0.5       # auto: the least per-joint tracking noise assumed (pixels; measured noise above it counts): a disk centre's accuracy in compressed video
 max_noise_px: 0.0   # auto: joints tracked noisier than this (pixels) carry no depth nor translation (0: off)
 depth_order: false  # use the tracker's covered disks as depth-order hints for the sign (off: colour drift fakes them)
