@@ -26,7 +26,11 @@ mode (LiftConfig.mode, ../shared/notes/depth_lift.md, depth.py):
     auto    per bone and frame, depth only where the image shows clear foreshortening of a rigid bone
             long enough in pixels (depth.auto_choice), the planar bone elsewhere; bones whose length
             varies (in the rig's own clips, or above the 3D length in the video) move by translation
-            of their node: their in-plane part measured, their base depth kept.
+            of their node: their in-plane part measured, their base depth kept, their subtrees solved
+            again in 2D with them free (_translated_solve).
+In both, roots and translated joints sit on their measured disks where those lie within reach of the
+planar solve (_lost_disks), depth bones hang from them by their measured in-plane parts, and the
+other joints keep the planar solve's in-plane positions (_positions).
 Each drawn joint j then gets a world rotation change Q_j = R_j Q_p: the parent's, followed by the
 rotation carrying the parent-turned base bones onto their new 3D vectors (the minimal rotation for
 one child bone, weighted Kabsch for several, pulled towards no extra turn where they cannot fix it).
@@ -449,10 +453,6 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
         info["drift_level"] = ch.drift_level
     w = np.where(known, w, 0.0)
     stretchy &= known.all(0)
-    # the 2D solve keeps every bone at its base-image length: where the clip translates one (a hip
-    # bobbing off the root, IK feet), it moves the root and bends the bones around it to fit. Solved
-    # again with those bones free (each one's disk seen in most frames places its subtree), every
-    # planar bone's in-plane part comes from a solve that does not have to fake the translation.
     # a translated bone whose disk is seen in less than half the frames has too little evidence for a
     # translation: it stays the planar lift's rigid bone
     rare = stretchy & (seen.mean(0) < 0.5)
@@ -462,6 +462,10 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
             "its length varies in the rig's clips; its disk is seen in too few frames"
         )
     info["translated_bones"] = [names[j] for j in np.flatnonzero(stretchy)]
+    # the 2D solve keeps every bone at its base-image length: where the clip translates one (a hip
+    # bobbing off the root, IK feet), it moves the root and bends the bones around it to fit. Solved
+    # again with those bones free, their subtrees' planar bones come from a solve that does not have
+    # to fake the translation.
     cut = stretchy.copy()
     planar0 = planar_pos
     if cut.any() and root_px is not None:
