@@ -187,9 +187,8 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
     recolored = 0
     chain = parents is not None and cfg.skeleton_prior
     refused = 0
-    if parents is not None:  # base bone lengths in the image (the identity check's reach)
-        bone0 = np.array([np.linalg.norm(queries[j] - queries[p]) if p >= 0 else 0.0 for j, p in enumerate(parents)])
-        bone0 = np.nan_to_num(bone0, nan=np.inf)
+    if parents is not None:  # whom each joint is checked against, and how far it can be (identity check)
+        reach = _reach_table(parents, queries, radius)
     pos2 = pos.copy()  # positions two frames back (the chain's angular velocity)
     tracks = np.full((T, N, 2), np.nan)
     vis = np.zeros((T, N), dtype=bool)
@@ -282,7 +281,8 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
         found = np.zeros(N, dtype=bool)
         cen = np.full((N, 2), np.nan)
         cen0 = np.stack([gx, gy], axis=1)
-        later: list[int] = []  # joints re-found by _reacquire whose centre needs a rim fit
+        refound: list[int] = []  # joints re-found anywhere in the frame by _reacquire
+        later: list[int] = []  # those whose centre needs a rim fit
         for j in windows:
             # several blobs of this colour in the window: take the one nearest the prediction
             blob = _nearest_blob(*windows[j], pred[j], cfg.min_area * area0[j])
@@ -329,23 +329,25 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                     if c2[1]:
                         later.append(j)
                     share[j] = max(share[j], cfg.min_area)
-                    reacquired += 1
-                    if lost[j] > 0:
-                        vel[j] = 0.0  # after a gap its last velocity says nothing
-                    lost[j] = 0
-                    pred[j] = c
+                    refound.append(j)
             found[j], cen[j] = f, c
         if later:
             # the re-found disks partly covered: their centres from the rim, all at once (after the
             # loop: by then nothing else reads them; the chain's prediction was made before any)
             _refine_reacquired(frame, src, ref, np.array(later), cen, radius, tol)
-            pred[later] = cen[later]
         if t == 0:
             # frame 0 is the detection itself: seen joints sit where they were detected
             found = seen0 & ok
             cen = np.where(found[:, None], pos, np.nan)
         elif parents is not None:
-            refused += _identity_check(found, cen, pred, pos, parents, bone0, radius, queries)
+            refused += _identity_check(found, cen, pred, reach, radius, queries)
+        for j in refound:
+            if found[j]:  # (a re-found disk the identity check refused leaves the joint as it was)
+                reacquired += 1
+                if lost[j] > 0:
+                    vel[j] = 0.0  # after a gap its last velocity says nothing
+                lost[j] = 0
+                pred[j] = cen[j]
         for j in order:
             if found[j]:
                 if t > 0 and lost[j] == 0:
@@ -416,18 +418,67 @@ def _kin(parents: np.ndarray | None, N: int) -> np.ndarray:
     return np.eye(N, dtype=bool) | up | up.T
 
 
-def _identity_check(found: np.ndarray, cen: np.ndarray, pred: np.ndarray, pos: np.ndarray, parents: np.ndarray, bone0: np.ndarray,
-                    radius: float, base: np.ndarray) -> int:  # fmt: skip
-    """Identity against the skeleton (in place on `found`): a disk the joint's own bone cannot reach
-    from its parent (farther than twice the base bone plus six radii: foreshortening only shortens
-    a bone, a bone along the view axis may unfold), or a disk another found joint sits on (two disks
-    of similar colour: the one farther from its prediction yields; not two drawn at one place in
-    frame 0, `base`) is not this joint. Returns the number refused."""
-    pp = np.where(parents >= 0, parents, 0)
-    has = found & (parents >= 0) & found[pp]  # against a parent seen in this frame (an estimate may be off)
-    ref = cen[pp]
-    with np.errstate(invalid="ignore"):
-        far = has & (np.linalg.norm(cen - ref, axis=1) > 2.0 * bone0 + 6.0 * radius)  # NaN: no reference
+def _reach_table(parents: np.ndarray, base: np.ndarray, radius: float, k: int = 3, up: int = 3):
+    """Whom each joint's disk is held against, and within what distance (pixels), from the base image
+    (N, 2): ancestors nearest first (twice the base path plus six radii per bone: foreshortening only
+    shortens a bone, one along the view axis may unfold), children (the same for their bone), and the
+    k joints drawn nearest it with their ancestors up to `up` levels (twice the distance plus six
+    radii: what a separate root such as an IK target or a pole has, which the limb it drives carries;
+    the limb's upper joints too, as a kicking foot leaves the other foot drawn beside it). Returns
+    three (anchors (N, A), reach (N, A)) pairs, -1 padded."""
+    N = len(parents)
+    b = np.nan_to_num(base, nan=1e9)
+    bone = np.where(parents >= 0, np.linalg.norm(b - b[np.maximum(parents, 0)], axis=1), 0.0)
+    anc, ra, ch, rc = ([[] for _ in range(N)] for _ in range(4))
+    for j in range(N):
+        if parents[j] >= 0:
+            ch[parents[j]].append(j)
+            rc[parents[j]].append(2.0 * bone[j] + 6.0 * radius)
+        p, path, steps = parents[j], bone[j], 1
+        while p >= 0 and steps <= N:
+            anc[j].append(p)
+            ra[j].append(2.0 * path + 6.0 * radius * steps)
+            path, steps, p = path + bone[p], steps + 1, parents[p]
+    d = np.linalg.norm(b[:, None] - b[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    near = np.argsort(d, axis=1)[:, :k]
+    sp = [sorted({a for n in near[j] for a in [n, *anc[n][:up]]} - {j}) for j in range(N)]
+    rs = [list(2.0 * d[j, sp[j]] + 6.0 * radius) for j in range(N)]
+
+    def pad(a, r):
+        w = max(1, max(len(x) for x in a))
+        A, R = -np.ones((N, w), dtype=np.int64), np.zeros((N, w))
+        for j in range(N):
+            A[j, : len(a[j])], R[j, : len(r[j])] = a[j], r[j]
+        return A, R
+
+    return pad(anc, ra), pad(ch, rc), pad(sp, rs)
+
+
+def _identity_check(
+    found: np.ndarray, cen: np.ndarray, pred: np.ndarray, reach, radius: float, base: np.ndarray
+) -> int:
+    """Identity against the skeleton (in place on `found`): a disk out of reach (`_reach_table`) of the
+    joint's nearest ancestor seen in this frame, or (none seen) of every child seen, or (none of
+    those) of every seen joint drawn near it in frame 0, is not this joint; nor a disk another found
+    joint sits on (two disks of similar colour: the one farther from its prediction yields; not two
+    drawn at one place in frame 0, `base`). Returns the number refused."""
+    (anc, ra), (ch, rc), (sp, rs) = reach
+    rows = np.arange(len(found))
+
+    def dist(a):  # (N, A) distance of each joint's disk to each anchor's (inf where none)
+        with np.errstate(invalid="ignore"):
+            return np.nan_to_num(np.linalg.norm(cen[:, None] - cen[np.maximum(a, 0)], axis=-1), nan=np.inf)
+
+    fa = (anc >= 0) & found[np.maximum(anc, 0)]  # against anchors seen in this frame (an estimate may be off)
+    has_a = fa.any(1)
+    first = fa.argmax(1)
+    far = has_a & ~(dist(anc)[rows, first] <= ra[rows, first])
+    for a, r in ((ch, rc), (sp, rs)):
+        fx = ~has_a[:, None] & (a >= 0) & found[np.maximum(a, 0)]
+        far |= fx.any(1) & ~(fx & (dist(a) <= r)).any(1)
+        has_a |= fx.any(1)
+    far &= found
     found &= ~far
     n = int(far.sum())
     idx = np.flatnonzero(found)

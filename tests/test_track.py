@@ -293,3 +293,28 @@ def test_rim_fit_batched_equals_one_by_one_and_finds_centres():
     err = np.linalg.norm(batched - true, axis=1)
     assert err[[0, 2, 3]].max() < 0.05 and err[1] < 0.15, err
     assert share[0] == 1.0 and 0.4 < share[1] < 0.95  # the covered rim is not used
+
+
+def test_separate_root_is_not_taken_by_a_far_disk_of_its_colour():
+    """A root of its own (an IK target drawn near a foot) whose disk is covered while a disk of its
+    colour shows far from every joint drawn near it (a colour-drifted blob, another character) stays
+    hidden near its skeleton: a disk out of its reach is not this joint (cow's headbutt at the harsh
+    rung had its IK target jump 350 px)."""
+    r = 6.0
+    cols = np.array([[0.9, 0.1, 0.1], [0.1, 0.8, 0.2], [0.1, 0.2, 0.9], [0.9, 0.8, 0.1]])
+    base = np.array([[60.0, 60.0], [90.0, 60.0], [120.0, 60.0], [126.0, 76.0]])
+    parents = np.array([-1, 0, 1, -1])
+    far = np.array([230.0, 140.0])
+    frames = []
+    for t in range(12):
+        pos = base.copy()
+        if t >= 6:
+            pos[3] = far  # the true disk is covered (not drawn); one of its colour shows far away
+        frames.append(_disks(pos, cols, r, size=(160, 260)))
+    frames = np.stack(frames)
+    tr = run_tracker(frames, cols, base, r, TrackerConfig(), seen0=np.ones(4, bool), parents=parents)
+    assert tr.visibility[:6, 3].all()
+    d_far = np.linalg.norm(tr.tracks[6:, 3] - far, axis=1)
+    assert not tr.visibility[6:, 3].any() and d_far.min() > 50, d_far
+    assert tr.info["identity_refused"] >= 6
+    np.testing.assert_allclose(tr.tracks[:, :3], np.broadcast_to(base[:3], (12, 3, 2)), atol=0.1)
