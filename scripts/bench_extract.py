@@ -3,7 +3,9 @@ export (previews excluded), on 81-frame 832x480 reference videos of the shared a
 
     python scripts/bench_extract.py [--frames 81] [--repeats 3] [--tracker color]
 
-Target (issue 3): at most 1.5 s median for 81 frames and up to 64 joints on this 2-core machine.
+The stages run as infer.py runs them: the real Hydra config (configs/, its defaults for the tracker,
+kinematics and lift groups) composed with this case's model, view, joints and clip.
+Target (issues 3, 10): at most 1.5 s median for 81 frames and up to 64 joints on this 2-core machine.
 The CPU column is the process's CPU time (all threads): on a shared, loaded machine the wall-clock
 total mostly measures the other jobs; the load average is printed with the table.
 """
@@ -19,18 +21,27 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from animaspark.config import CameraConfig, ExportConfig, ModelConfig, RenderConfig  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
 from animaspark.export import export_glb  # noqa: E402
-from animaspark.kinematics import KinematicsConfig  # noqa: E402
-from animaspark.lift import LiftConfig  # noqa: E402
 from animaspark.paths import shared_assets_dir  # noqa: E402
-from animaspark.pipeline import RunConfig, extract_motion, prepare_conditioning  # noqa: E402
+from animaspark.pipeline import _Timer, extract_motion, parse_config, prepare_conditioning  # noqa: E402
 from animaspark.rig import load_rig  # noqa: E402
-from animaspark.track import TrackerConfig  # noqa: E402
-from animaspark.video import VideoConfig, render_reference  # noqa: E402
+from animaspark.video import render_reference  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 CASES = ["fox_quaternius:Gallop:side:deform", "husky_draco:Walk:side:deform", "bird_mesh2motion:Flap:front:all",
          "spider_quaternius:Spider_Walk:top:deform", "cactus_meshopt:Run:side:all"]  # fmt: skip
+
+
+def run_config(path: Path, clip: str, view: str, which: str, frames: int, overrides: list[str]):
+    """The RunConfig infer.py would run for this case (the real config, composed with its overrides)."""
+    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
+        cfg = compose("infer", [f"model.path={path}", f"camera.view={view}", f"render.joints={which}", "video=reference",
+                                f"video.clip={clip}", f"video.num_frames={frames}", "progress=false", *overrides])  # fmt: skip
+    return parse_config(OmegaConf.to_container(cfg))
 
 
 def main() -> None:
@@ -38,12 +49,14 @@ def main() -> None:
     ap.add_argument("--assets", type=Path, default=shared_assets_dir())
     ap.add_argument("--frames", type=int, default=81)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--tracker", default="color")
     ap.add_argument(
-        "--solver", default="skeleton", help="kinematics.solver (configs/kinematics/default.yaml: skeleton)"
+        "overrides", nargs="*", help="more config overrides, e.g. lift.mode=planar kinematics.solver=direct"
     )
     args = ap.parse_args()
-    print(f"{args.frames} frames at 832x480, tracker={args.tracker}, solver={args.solver}, median of {args.repeats}\n")
+    name, clip, view, which = CASES[0].split(":")
+    rc = run_config(args.assets / f"{name}.glb", clip, view, which, args.frames, args.overrides)
+    print(f"{args.frames} frames at 832x480, median of {args.repeats}; tracker={rc.tracker.name}, "
+          f"kinematics.solver={rc.kinematics.solver}, lift.mode={rc.lift.mode} (overrides: {' '.join(args.overrides) or 'none'})\n")  # fmt: skip
     print(
         "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s | "
         "CPU median s |"
@@ -53,17 +66,13 @@ def main() -> None:
         name, clip, view, which = case.split(":")
         path = args.assets / f"{name}.glb"
         rig = load_rig(path)
-        rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view=view), render=RenderConfig(joints=which),
-                       video=VideoConfig(clip=clip, num_frames=args.frames), tracker=TrackerConfig(name=args.tracker),
-                       kinematics=KinematicsConfig(solver=args.solver), lift=LiftConfig(), export=ExportConfig(), progress=False)  # fmt: skip
+        rc = run_config(path, clip, view, which, args.frames, args.overrides)
         cond, meta = prepare_conditioning(rc, rig)
         video = render_reference(rig, cond.renderer, rc.video, progress=False)
         cond.renderer.close()
         totals, parts, cpus = [], [], []
         with tempfile.TemporaryDirectory() as d:
             for _ in range(args.repeats):
-                from animaspark.pipeline import _Timer
-
                 timer = _Timer()
                 t0, c0 = time.perf_counter(), time.process_time()
                 ex = extract_motion(video.frames, meta, rig, cond.base_local, cond.camera, rc, timer)
