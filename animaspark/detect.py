@@ -157,8 +157,15 @@ def refine_center(
     return cs[0], float(share[0])
 
 
-def refine_centers(image: np.ndarray, colors: np.ndarray, js: np.ndarray, centres: np.ndarray, radius: float,
-                   tols: np.ndarray, src: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def refine_centers(
+    image: np.ndarray,
+    colors: np.ndarray,
+    js: np.ndarray,
+    centres: np.ndarray,
+    radius: float,
+    tols: np.ndarray,
+    src: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel centres (K, 2) of the disks of joints js (K,) from starting centres (K, 2) on them,
     and the share of each rim seen (K,), all K at once (the tracker refines dozens per frame).
 
@@ -245,8 +252,12 @@ def _rim_points(src, origin, hw, colors, js, centres, radius, tols) -> tuple[np.
     S = len(rho)
     rows = max(1, 32000 // (_N_RAYS * max(S, 1))) * _N_RAYS  # remap's maps stay under SHRT_MAX rows
     mx, my = (xs - origin[0]).reshape(-1, S), (ys - origin[1]).reshape(-1, S)
-    samp = np.concatenate([cv2.remap(src, mx[i : i + rows], my[i : i + rows], cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_REPLICATE) for i in range(0, len(mx), rows)])  # fmt: skip
+    samp = np.concatenate(
+        [
+            cv2.remap(src, mx[i : i + rows], my[i : i + rows], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            for i in range(0, len(mx), rows)
+        ]
+    )
     samp = samp.reshape(K, _N_RAYS, S, 3)
     col = colors.astype(np.float32)
     d = np.sqrt(_sq_dist(samp, col[js][:, None, None]))  # K R S

@@ -606,8 +606,9 @@ def _refine_reacquired(frame, src, ref, js, cen, radius, tol) -> None:
     starts = [_blob_centre(frame, ref[j], cen[j], radius, tol[j]) for j in js]
     has = np.array([s is not None for s in starts])
     if has.any():
-        c, _ = refine_centers(frame, ref, js[has], np.array([s for s in starts if s is not None]), radius,
-                              tol[js[has]], src)  # fmt: skip
+        c, _ = refine_centers(
+            frame, ref, js[has], np.array([s for s in starts if s is not None]), radius, tol[js[has]], src
+        )
         cen[js[has]] = c
 
 

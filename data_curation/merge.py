@@ -32,8 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     except AnimaSparkError as e:
         print(f"error: {e.line()}", file=sys.stderr)
         return 2
-    print(f"merged {len(info['shards'])} shards: {info['added']} added, {info['duplicates']} duplicates skipped, "
-          f"{info['records']} records in {Path(a.root) / 'manifest.jsonl'}")
+    print(
+        f"merged {len(info['shards'])} shards: {info['added']} added, {info['duplicates']} duplicates skipped, "
+        f"{info['records']} records in {Path(a.root) / 'manifest.jsonl'}"
+    )
     return 0
 
 

@@ -39,8 +39,19 @@ CASES = ["fox_quaternius:Gallop:side:deform", "husky_draco:Walk:side:deform", "b
 def run_config(path: Path, clip: str, view: str, which: str, frames: int, overrides: list[str]):
     """The RunConfig infer.py would run for this case (the real config, composed with its overrides)."""
     with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        cfg = compose("infer", [f"model.path={path}", f"camera.view={view}", f"render.joints={which}", "video=reference",
-                                f"video.clip={clip}", f"video.num_frames={frames}", "progress=false", *overrides])  # fmt: skip
+        cfg = compose(
+            "infer",
+            [
+                f"model.path={path}",
+                f"camera.view={view}",
+                f"render.joints={which}",
+                "video=reference",
+                f"video.clip={clip}",
+                f"video.num_frames={frames}",
+                "progress=false",
+                *overrides,
+            ],
+        )
     return parse_config(OmegaConf.to_container(cfg))
 
 
@@ -55,8 +66,10 @@ def main() -> None:
     args = ap.parse_args()
     name, clip, view, which = CASES[0].split(":")
     rc = run_config(args.assets / f"{name}.glb", clip, view, which, args.frames, args.overrides)
-    print(f"{args.frames} frames at 832x480, median of {args.repeats}; tracker={rc.tracker.name}, "
-          f"kinematics.solver={rc.kinematics.solver}, lift.mode={rc.lift.mode} (overrides: {' '.join(args.overrides) or 'none'})\n")  # fmt: skip
+    print(
+        f"{args.frames} frames at 832x480, median of {args.repeats}; tracker={rc.tracker.name}, "
+        f"kinematics.solver={rc.kinematics.solver}, lift.mode={rc.lift.mode} (overrides: {' '.join(args.overrides) or 'none'})\n"
+    )
     print(
         "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s | "
         "CPU median s |"
