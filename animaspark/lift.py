@@ -123,12 +123,24 @@ def node_angles(rig: Rig, joints: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return out
 
 
-def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
-         phi: np.ndarray, root_px: np.ndarray, cfg: LiftConfig | None = None,
-         bone: np.ndarray | None = None, positions_px: np.ndarray | None = None,
-         valid: np.ndarray | None = None, names: list[str] | None = None,
-         covered: np.ndarray | None = None, radius_px: float = 0.0, exclude_clip: str = "",
-         confidence: np.ndarray | None = None) -> LiftResult:  # fmt: skip
+def lift(
+    rig: Rig,
+    base_local: np.ndarray,
+    camera: Camera,
+    joints: np.ndarray,
+    parents: np.ndarray,
+    phi: np.ndarray,
+    root_px: np.ndarray,
+    cfg: LiftConfig | None = None,
+    bone: np.ndarray | None = None,
+    positions_px: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
+    names: list[str] | None = None,
+    covered: np.ndarray | None = None,
+    radius_px: float = 0.0,
+    exclude_clip: str = "",
+    confidence: np.ndarray | None = None,
+) -> LiftResult:
     """See the module docstring. joints: (J,) rig joint indices of the drawn skeleton, parents (J,);
     bone: (T, J) per-bone angle changes (kinematics), used with cfg.branch_offsets; positions_px
     (T, J, 2): the measured 2D joints in pixels (x right, y down; `measured_positions`), needed by
@@ -137,7 +149,8 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
     `estimated`), with radius_px the disks' radius: where a bone's two disks overlap and one covers
     the other, the covered end is the farther (the renderer draws far-to-near), a hint for the sign.
     exclude_clip: the rig clip a reference video was rendered from; auto's table of the bones the rig's
-    clips stretch leaves it out (nothing after the video may read the motion the video shows)."""
+    clips stretch leaves it out (nothing after the video may read the motion the video shows).
+    confidence (T, J): the tracker's, weighing the disks in the second 2D solve (as kinematics does)."""
     cfg = cfg or LiftConfig()
     if cfg.mode not in LIFT_MODES:
         raise AnimaSparkError("config", "lift.mode", f"expected one of {', '.join(LIFT_MODES)}, got {cfg.mode!r}")
@@ -147,8 +160,25 @@ def lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, p
         return res
     if positions_px is None:
         raise AnimaSparkError("config", "lift.mode", f"mode {cfg.mode} needs the solved 2D joint positions")
-    return _depth_lift(rig, base_local, camera, joints, parents, phi, res, cfg, positions_px, valid, names,
-                       covered, radius_px, exclude_clip, bone, root_px, confidence)  # fmt: skip
+    return _depth_lift(
+        rig,
+        base_local,
+        camera,
+        joints,
+        parents,
+        phi,
+        res,
+        cfg,
+        positions_px,
+        valid,
+        names,
+        covered,
+        radius_px,
+        exclude_clip,
+        bone,
+        root_px,
+        confidence,
+    )
 
 
 def _planar(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
@@ -260,9 +290,20 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray, prior: float) -> np
     return u @ vt
 
 
-def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.ndarray, parents: np.ndarray,
-                      cut: np.ndarray, phi: np.ndarray, bone: np.ndarray | None, root_px: np.ndarray,
-                      planar_pos: np.ndarray, n: np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def _translated_solve(
+    px: np.ndarray,
+    seen: np.ndarray,
+    camera: Camera,
+    x0: np.ndarray,
+    parents: np.ndarray,
+    cut: np.ndarray,
+    phi: np.ndarray,
+    bone: np.ndarray | None,
+    root_px: np.ndarray,
+    planar_pos: np.ndarray,
+    n: np.ndarray,
+    confidence: np.ndarray | None = None,
+) -> np.ndarray:
     """(T, J, 3): the planar lift's joints, those of the translated bones' (cut, J) subtrees with their
     in-plane positions from the 2D skeleton solve run again with those bones free: each becomes a
     root of its own subtree, placed by its disk, so the solve no longer bends the bones around it to
@@ -297,9 +338,19 @@ def _translated_solve(px: np.ndarray, seen: np.ndarray, camera: Camera, x0: np.n
     return out
 
 
-def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera, parents: np.ndarray, planar_pos: np.ndarray,
-               bones: np.ndarray, deep: np.ndarray, stretchy: np.ndarray, n: np.ndarray,
-               planar0: np.ndarray) -> np.ndarray:  # fmt: skip
+def _positions(
+    x0: np.ndarray,
+    px: np.ndarray,
+    seen: np.ndarray,
+    camera: Camera,
+    parents: np.ndarray,
+    planar_pos: np.ndarray,
+    bones: np.ndarray,
+    deep: np.ndarray,
+    stretchy: np.ndarray,
+    n: np.ndarray,
+    planar0: np.ndarray,
+) -> np.ndarray:
     """(T, J, 3) world joint positions of the depth lift. Along the view axis n every joint is its
     parent's depth plus its bone's (bones, T J 3). In the image plane:
       - roots and translated bones (stretchy, J) sit where their disks were measured (px, T J 2):
@@ -345,9 +396,17 @@ def _positions(x0: np.ndarray, px: np.ndarray, seen: np.ndarray, camera: Camera,
     return X
 
 
-def _lost_disks(px: np.ndarray, x0: np.ndarray, planar_pos: np.ndarray, camera: Camera, parents: np.ndarray,
-                rs: np.ndarray, stretchy: np.ndarray, length: np.ndarray,
-                radius_px: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _lost_disks(
+    px: np.ndarray,
+    x0: np.ndarray,
+    planar_pos: np.ndarray,
+    camera: Camera,
+    parents: np.ndarray,
+    rs: np.ndarray,
+    stretchy: np.ndarray,
+    length: np.ndarray,
+    radius_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """px (T, J, 2) with the samples of roots and translated joints (stretchy, J) whose disk lies out of
     reach of the planar lift's joint (planar_pos, T J 3) refilled by interpolation in time, and (T, J)
     bool: those samples. These disks place joints directly (_positions) and every bone hanging from
@@ -385,11 +444,25 @@ def _lost_disks(px: np.ndarray, x0: np.ndarray, planar_pos: np.ndarray, camera: 
     return out, lost
 
 
-def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray,
-                phi: np.ndarray, planar: LiftResult, cfg: LiftConfig, positions_px: np.ndarray,
-                valid: np.ndarray | None, names: list[str] | None, covered: np.ndarray | None = None,
-                radius_px: float = 0.0, exclude_clip: str = "", bone: np.ndarray | None = None,
-                root_px: np.ndarray | None = None, confidence: np.ndarray | None = None) -> LiftResult:  # fmt: skip
+def _depth_lift(
+    rig: Rig,
+    base_local: np.ndarray,
+    camera: Camera,
+    joints: np.ndarray,
+    parents: np.ndarray,
+    phi: np.ndarray,
+    planar: LiftResult,
+    cfg: LiftConfig,
+    positions_px: np.ndarray,
+    valid: np.ndarray | None,
+    names: list[str] | None,
+    covered: np.ndarray | None = None,
+    radius_px: float = 0.0,
+    exclude_clip: str = "",
+    bone: np.ndarray | None = None,
+    root_px: np.ndarray | None = None,
+    confidence: np.ndarray | None = None,
+) -> LiftResult:
     T, J = phi.shape
     names = names or [str(j) for j in range(J)]
     n_axis = np.cross(camera.right, camera.up)
@@ -469,8 +542,9 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     cut = stretchy.copy()
     planar0 = planar_pos
     if cut.any() and root_px is not None:
-        planar_pos = _translated_solve(px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis,
-                                       confidence)  # fmt: skip
+        planar_pos = _translated_solve(
+            px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis, confidence
+        )
         bp = planar_pos - planar_pos[:, par]
         info["solved_again"] = [names[j] for j in np.flatnonzero(cut)]
     bones = dp.mix(bd, bp, w, length)
@@ -482,8 +556,9 @@ def _depth_lift(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.nda
     if not lifted.any():
         planar.info = info
         return planar
-    X = _positions(x0, px, seen, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis,
-                   planar0)  # fmt: skip
+    X = _positions(
+        x0, px, seen, camera, parents, planar_pos, bones, (w > 0) & ~stretchy[None], stretchy, n_axis, planar0
+    )
     # world rotation change per drawn joint, parents first
     children: list[list[int]] = [[] for _ in range(J)]
     for c in np.flatnonzero(parents >= 0):
@@ -587,10 +662,23 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
         pos = measured_positions(tr.tracks, tr.visibility, tr.estimated)
         for m in modes:
             t0 = time.perf_counter()
-            res = lift(rig, base_local, cam, ctx.joints, ctx.parents, kin.phi, kin.root_px, replace(base_cfg, mode=m),
-                       kin.bone, positions_px=pos, valid=tr.visibility, covered=tr.estimated,
-                       radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]), exclude_clip=ctx.case.clip,
-                       confidence=tr.confidence)  # fmt: skip
+            res = lift(
+                rig,
+                base_local,
+                cam,
+                ctx.joints,
+                ctx.parents,
+                kin.phi,
+                kin.root_px,
+                replace(base_cfg, mode=m),
+                kin.bone,
+                positions_px=pos,
+                valid=tr.visibility,
+                covered=tr.estimated,
+                radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]),
+                exclude_clip=ctx.case.clip,
+                confidence=tr.confidence,
+            )
             out[f"lift_{m}_s"] = time.perf_counter() - t0
             out[f"recovery_{m}"] = rec(rig.joint_positions(rig.world(res.local))[:, ctx.joints][:, keep])
             if m == "auto":
@@ -617,9 +705,22 @@ def lift_table(rows: list[dict], modes: list[str]) -> str:
 
     cols = [f"recovery_{m}" for m in modes]
     others = [m for m in modes if m != "planar"]
-    head = ["rung", "tracker", "set", "clips", "rows' lift", "recovery", *[f"{m}" for m in modes], "planar oracle",
-            "planar oracle + translations", "depth oracle", "auto oracle", *[f"{m} - planar oracle" for m in modes],
-            *[f"{m} - planar" for m in others], *[f"clips {m} < planar - 0.03" for m in others]]  # fmt: skip
+    head = [
+        "rung",
+        "tracker",
+        "set",
+        "clips",
+        "rows' lift",
+        "recovery",
+        *[f"{m}" for m in modes],
+        "planar oracle",
+        "planar oracle + translations",
+        "depth oracle",
+        "auto oracle",
+        *[f"{m} - planar oracle" for m in modes],
+        *[f"{m} - planar" for m in others],
+        *[f"clips {m} < planar - 0.03" for m in others],
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     keys = list(dict.fromkeys((r["rung"], r["tracker"]) for r in rows))
     for rung, tr in keys:
@@ -633,8 +734,12 @@ def lift_table(rows: list[dict], modes: list[str]) -> str:
             po = mean(sel, "oracle")
             cells = [rung, tr, name, str(len(sel)), lift_of, f"{mean(sel, 'recovery'):.3f}"]
             cells += [f"{mean(sel, c):.3f}" for c in cols]
-            cells += [f"{po:.3f}", f"{mean(sel, 'oracle_planar_translated'):.3f}", f"{mean(sel, 'oracle_depth'):.3f}",
-                      f"{mean(sel, 'oracle_auto'):.3f}"]  # fmt: skip
+            cells += [
+                f"{po:.3f}",
+                f"{mean(sel, 'oracle_planar_translated'):.3f}",
+                f"{mean(sel, 'oracle_depth'):.3f}",
+                f"{mean(sel, 'oracle_auto'):.3f}",
+            ]
             cells += [f"{mean(sel, c) - po:+.3f}" for c in cols]
             cells += [f"{mean(sel, f'recovery_{m}') - mean(sel, ref):+.3f}" if ref else "" for m in others]
             for m in others:
