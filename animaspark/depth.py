@@ -286,6 +286,30 @@ def rig_stretch(rig, joints: np.ndarray, parents: np.ndarray, samples: int = 8, 
     return out.copy()
 
 
+def rig_anchors(rig, joints: np.ndarray, samples: int = 8, exclude: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """(J,) int and (J,) world units: for every drawn joint, the other drawn joint that stays nearest to it
+    over the rig's own clips (an IK foot's: the tip of the leg it drives), -1 where the rig has no
+    other clip, and the largest distance between the two in those clips: a disk farther than that
+    from its anchor's disk is not the joint's. Cached on the rig; exclude: as rig_stretch."""
+    skip = rig.find_clip(exclude).name if exclude else None
+    key = ("anchors", np.asarray(joints).tobytes(), samples, skip)
+    cache = rig.__dict__.setdefault("_bone_stretch", {})
+    if key not in cache:
+        J = len(joints)
+        far = np.full((J, J), -np.inf)
+        for c in (c for c in rig.clips if c.name != skip):
+            pos = rig.joint_positions(rig.world(rig.clip_local(c, np.linspace(c.start, c.end, samples))))[:, joints]
+            far = np.maximum(far, np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1).max(0))
+        anchor, reach = -np.ones(J, dtype=np.int64), np.full(J, np.inf)
+        if J > 1 and np.isfinite(far).all():
+            far[np.arange(J), np.arange(J)] = np.inf
+            anchor = far.argmin(1)
+            reach = far[np.arange(J), anchor]
+        cache[key] = (anchor, reach)
+    a, r = cache[key]
+    return a.copy(), r.copy()
+
+
 def depth_oracle(gt: np.ndarray, base: np.ndarray, parents: np.ndarray, n: np.ndarray, mode: str = "depth",
                  alpha: float = 1.0, rule: AutoRule | None = None, stretchy: np.ndarray | None = None,
                  loose: np.ndarray | None = None) -> np.ndarray:  # fmt: skip

@@ -406,6 +406,7 @@ def _lost_disks(
     stretchy: np.ndarray,
     length: np.ndarray,
     radius_px: float,
+    anchors: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """px (T, J, 2) with the samples of roots and translated joints (stretchy, J) whose disk lies out of
     reach of the planar lift's joint (planar_pos, T J 3) refilled by interpolation in time, and (T, J)
@@ -414,7 +415,9 @@ def _lost_disks(
     units): two disk radii, plus the translations the rig's clips show on the way (rs x length: their
     bones' length range), plus for a root half its longest bone (the rigid solve shifts a root that
     far to fit foreshortened children); farther, the tracker lost or swapped the disk. Roots without
-    bones are left alone."""
+    bones are left alone. anchors (depth.rig_anchors): a translated joint's disk is also lost where it
+    lies farther from its anchor joint's disk than the rig's clips ever take the two apart (a swapped
+    IK target far from the leg it drives)."""
     T, J = px.shape[:2]
     margin = 2.0 * max(radius_px, 4.0) * camera.alpha
     reach = np.where(parents < 0, margin, 0.0)
@@ -433,6 +436,11 @@ def _lost_disks(
     n /= np.linalg.norm(n)
     gap = np.linalg.norm(d - (d @ n)[..., None] * n, axis=-1)
     lost = placed[None] & np.isfinite(gap) & (gap > reach[None])
+    if anchors is not None:  # a translated joint's disk farther from its anchor's than the rig's clips go
+        anchor, far = anchors
+        for c in np.flatnonzero(stretchy & (anchor >= 0)):
+            span = np.linalg.norm(camera.pixel_delta_to_world(px[:, c] - px[:, anchor[c]]), axis=-1)
+            lost[:, c] |= np.isfinite(span) & (span > far[c] + margin)
     out = px.copy()
     t = np.arange(T)
     for j in np.flatnonzero(lost.any(0)):
@@ -479,7 +487,10 @@ def _depth_lift(
     planar_pos = rig.joint_positions(planar_world)[:, joints]
     auto = cfg.mode == "auto"
     rs = dp.rig_stretch(rig, joints, parents, exclude=exclude_clip) if auto and rig.clips else np.zeros(J)
-    px, lost = _lost_disks(px, x0, planar_pos, camera, parents, rs, rs > cfg.translate_stretch, length, radius_px)
+    anchors = dp.rig_anchors(rig, joints, exclude=exclude_clip) if auto and rig.clips else None
+    px, lost = _lost_disks(
+        px, x0, planar_pos, camera, parents, rs, rs > cfg.translate_stretch, length, radius_px, anchors
+    )
     if valid is not None:
         valid = valid & ~lost
     uv = camera.pixel_delta_to_world(px - px[:, par])  # T J 3
