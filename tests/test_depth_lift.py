@@ -397,3 +397,23 @@ def test_a_lost_root_disk_is_refilled_before_any_bone_reads_it():
     err = np.linalg.norm(rig.joint_positions(rig.world(res.local))[:, idx] - gt, axis=-1) / scale
     raw = np.hypot(300.0, 60.0) * cam.alpha / scale  # where the lost disk would have put the root
     assert err.mean() < 0.005 and err[8:10, root].max() < 0.1 * raw
+
+
+def test_rig_anchors_tie_an_ik_foot_to_its_leg_and_leave_out_the_video_clip():
+    """The joint that stays nearest a translated one over the rig's own clips anchors it (the cactus's
+    IK feet: the ends of their legs), with the largest distance between the two in those clips; the
+    clip a reference video shows is left out, as by rig_stretch."""
+    rig, idx, par, _ = _setup("cactus_meshopt.glb")
+    names = [rig.node_names[rig.joint_nodes[j]] for j in idx]
+    anchor, far = dp.rig_anchors(rig, idx)
+    for side in "LR":
+        assert names[anchor[names.index(f"Foot.{side}")]] == f"LowerLeg.{side}"
+    clip = rig.clips[0]
+    a_wo, far_wo = dp.rig_anchors(rig, idx, exclude=clip.name)
+    others = [c for c in rig.clips if c.name != clip.name]
+    pos = [rig.joint_positions(rig.world(rig.clip_local(c, np.linspace(c.start, c.end, 8))))[:, idx] for c in others]
+    j = names.index("Foot.L")
+    k = a_wo[j]
+    assert names[k] == "LowerLeg.L"
+    assert far_wo[j] == pytest.approx(max(np.linalg.norm(p[:, j] - p[:, k], axis=-1).max() for p in pos))
+    assert np.all(far_wo <= far + 1e-12)  # fewer clips: never farther
