@@ -606,10 +606,24 @@ def extract_motion(frames: np.ndarray, meta: dict, rig, base_local: np.ndarray, 
             pos = None
             if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
                 pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated)
-            res = lift(rig, base_local, camera, joints, parents, kin.phi, kin.root_px, rc.lift, kin.bone,
-                       positions_px=pos, valid=tracks.visibility, names=names, covered=tracks.estimated,
-                       radius_px=radius, exclude_clip=rc.video.clip if rc.video.backend == "reference" else "",
-                       confidence=tracks.confidence)  # fmt: skip
+            res = lift(
+                rig,
+                base_local,
+                camera,
+                joints,
+                parents,
+                kin.phi,
+                kin.root_px,
+                rc.lift,
+                kin.bone,
+                positions_px=pos,
+                valid=tracks.visibility,
+                names=names,
+                covered=tracks.estimated,
+                radius_px=radius,
+                exclude_clip=rc.video.clip if rc.video.backend == "reference" else "",
+                confidence=tracks.confidence,
+            )
         report["lift"] = res.info
         if res.info.get("drift_fallback"):
             log.info("lift: %d bones held planar (length drift of the order of their foreshortening): %s",

@@ -143,8 +143,10 @@ def test_blender_glb_mesh_follows_the_project_skinning(model, heuristic, runs, p
         ours = np.concatenate([pos for pos, _ in rig.skin(world)])
         theirs = np.concatenate([np.asarray(m[t]).reshape(-1, 3) for m in meshes])
         worst = max(worst, float(cKDTree(ours).query(theirs)[0].max()), float(cKDTree(theirs).query(ours)[0].max()))
-    print(f"{model} GLB mesh ({heuristic}): {len(ours)} vertices ours, {len(theirs)} Blender's x {len(worlds)} frames, "
-          f"worst vertex error {worst / size:.1e} of the skeleton size")  # fmt: skip
+    print(
+        f"{model} GLB mesh ({heuristic}): {len(ours)} vertices ours, {len(theirs)} Blender's x {len(worlds)} frames, "
+        f"worst vertex error {worst / size:.1e} of the skeleton size"
+    )
     assert worst <= HEURISTICS[heuristic] * size, f"{model}: worst vertex error {worst / size:.2e} of the skeleton size"
 
 
