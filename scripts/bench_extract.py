@@ -71,10 +71,10 @@ def main() -> None:
         f"kinematics.solver={rc.kinematics.solver}, lift.mode={rc.lift.mode} (overrides: {' '.join(args.overrides) or 'none'})\n"
     )
     print(
-        "| asset | clip | view | joints | detect s | track s | kinematics+lift s | GLB s | total median s | total min s | "
+        "| asset | clip | view | joints | detect s | track s | kinematics s | lift s | GLB s | total median s | total min s | "
         "CPU median s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for case in CASES:
         name, clip, view, which = case.split(":")
         path = args.assets / f"{name}.glb"
@@ -97,7 +97,7 @@ def main() -> None:
                 parts.append(dict(timer.timings))
         med = {k: statistics.median(p[k] for p in parts) for k in parts[0]}
         print(f"| {name} | {clip} | {view} | {len(meta['joints'])} | {med['detect']:.3f} | {med['track']:.3f} | "
-              f"{med['kinematics'] + med['lift']:.3f} | {med['export_glb']:.3f} | {statistics.median(totals):.3f} | "
+              f"{med['kinematics']:.3f} | {med['lift']:.3f} | {med['export_glb']:.3f} | {statistics.median(totals):.3f} | "
               f"{min(totals):.3f} | {statistics.median(cpus):.3f} |")  # fmt: skip
 
 
