@@ -150,11 +150,35 @@ def refine_center(
 
     The blob of the joint's colour nearest the guess gives a first centre (from_blob=False: the guess
     is already on the disk, e.g. a tracker's centroid); then `refine_centers` (src: its argument)."""
-    c = _blob_centre(image, colors[j], guess, radius, tol) if from_blob else np.asarray(guess, dtype=np.float64)
-    if c is None:
-        return None
-    cs, share = refine_centers(image, colors, np.array([j]), c[None], radius, np.array([tol]), src)
+    js, g, tols = np.array([j]), np.asarray(guess, dtype=np.float64)[None], np.array([tol])
+    if from_blob:
+        cs, share, found = refine_blob_centers(image, colors, js, g, radius, tols, src)
+        return (cs[0], float(share[0])) if found[0] else None
+    cs, share = refine_centers(image, colors, js, g, radius, tols, src)
     return cs[0], float(share[0])
+
+
+def refine_blob_centers(
+    image: np.ndarray,
+    colors: np.ndarray,
+    js: np.ndarray,
+    guesses: np.ndarray,
+    radius: float,
+    tols: np.ndarray,
+    src: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """refine_center with from_blob for K joints at once: each guess (K, 2) moves to the blob of its
+    joint's colour nearest it, then `refine_centers` on all. Returns centres (K, 2), rim shares (K,) and
+    found (K,): False where no blob is near the guess (centre left at the guess, share 0)."""
+    c = np.asarray(guesses, dtype=np.float64).reshape(-1, 2).copy()
+    share = np.zeros(len(c))
+    starts = [_blob_centre(image, colors[j], g, radius, t) for j, g, t in zip(js, c, tols)]
+    found = np.array([s is not None for s in starts], dtype=bool)
+    if found.any():
+        c[found], share[found] = refine_centers(
+            image, colors, js[found], np.array([s for s in starts if s is not None]), radius, tols[found], src
+        )
+    return c, share, found
 
 
 def refine_centers(
@@ -175,16 +199,14 @@ def refine_centers(
     once more from there unless it moved by less than a quarter pixel. src: `image` as float32 in
     [0, 1] when the caller has it (else converted here: the patch around one disk, the frame for more)."""
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 2).copy()
-    K = len(c)
-    share = np.zeros(K)
     if src is None:
-        if K == 1:  # only the patch the rays cover
+        if len(c) == 1:  # only the patch the rays cover
             H, W = image.shape[:2]
             R = _ray_reach(radius) + 2 + int(np.ceil(1.5 * radius))  # the second pass starts up to 1.5 r away
             x0, y0 = max(0, int(c[0, 0]) - R), max(0, int(c[0, 1]) - R)
             x1, y1 = min(W, int(c[0, 0]) + R + 2), min(H, int(c[0, 1]) + R + 2)
             if x1 - x0 < 2 or y1 - y0 < 2:
-                return c, share
+                return c, np.zeros(1)
             patch = image[y0:y1, x0:x1].astype(np.float32) / 255.0
             return _refine(patch, (x0, y0), image.shape[:2], colors, js, c, radius, tols)
         src = image.astype(np.float32)

@@ -28,7 +28,14 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import find_objects
 
-from .detect import _blob_centre, apply_color_map, calibrate_colors, fit_color_map, refine_center, refine_centers
+from .detect import (
+    apply_color_map,
+    calibrate_colors,
+    fit_color_map,
+    refine_blob_centers,
+    refine_center,
+    refine_centers,
+)
 from .errors import AnimaSparkError
 from .kinematics import topological
 
@@ -323,7 +330,7 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
                 # colours are unique, so this is the joint, not another one): fast motion, a cut
                 if boxes is None:
                     boxes = find_objects(core, max_label=N)
-                c2 = _reacquire(core, boxes[j], j, radius, area0[j], cfg.min_area, pred[j])
+                c2 = _reacquire(core, boxes[j], j, area0[j], cfg.min_area, pred[j])
                 if c2 is not None:
                     c, f = c2[0], True
                     if c2[1]:
@@ -333,8 +340,11 @@ def track_color(frames: np.ndarray, colors: np.ndarray, queries: np.ndarray, rad
             found[j], cen[j] = f, c
         if later:
             # the re-found disks partly covered: their centres from the rim, all at once (after the
-            # loop: by then nothing else reads them; the chain's prediction was made before any)
-            _refine_reacquired(frame, src, ref, np.array(later), cen, radius, tol)
+            # loop: by then nothing else reads them; the chain's prediction was made before any);
+            # the centroid where no blob of the colour is near it
+            js = np.array(later)
+            c_fit, _, has = refine_blob_centers(frame, ref, js, cen[js], radius, tol[js], src)
+            cen[js[has]] = c_fit[has]
         if t == 0:
             # frame 0 is the detection itself: seen joints sit where they were detected
             found = seen0 & ok
@@ -473,7 +483,9 @@ def _identity_check(
     fa = (anc >= 0) & found[np.maximum(anc, 0)]  # against anchors seen in this frame (an estimate may be off)
     has_a = fa.any(1)
     first = fa.argmax(1)
-    far = has_a & ~(dist(anc)[rows, first] <= ra[rows, first])
+    with np.errstate(invalid="ignore"):
+        d_first = np.linalg.norm(cen - cen[np.maximum(anc[rows, first], 0)], axis=1)
+    far = has_a & ~(d_first <= ra[rows, first])
     for a, r in ((ch, rc), (sp, rs)):
         fx = ~has_a[:, None] & (a >= 0) & found[np.maximum(a, 0)]
         far |= fx.any(1) & ~(fx & (dist(a) <= r)).any(1)
@@ -574,10 +586,10 @@ def _nearest_blob(mask: np.ndarray, x0: int, y0: int, near: np.ndarray, min_area
     return ctr[k], float(areas[k])
 
 
-def _reacquire(labels, box, j, radius, area0, min_area, near) -> tuple[np.ndarray, bool] | None:
+def _reacquire(labels, box, j, area0, min_area, near) -> tuple[np.ndarray, bool] | None:
     """The disk-sized blob of joint j's colour nearest `near` anywhere in the frame (box: the bounding
     slices of its label, from scipy.ndimage.find_objects): (its centroid, whether the blob is a partly
-    covered disk whose centre needs a rim fit, `_refine_reacquired`), or None."""
+    covered disk whose centre needs a rim fit: detect.refine_blob_centers), or None."""
     import cv2
 
     if box is None:
@@ -598,18 +610,6 @@ def _reacquire(labels, box, j, radius, area0, min_area, near) -> tuple[np.ndarra
     k = 1 + int(np.argmin(dist))
     guess = np.array([cents[k, 0] + x0, cents[k, 1] + y0])
     return guess, bool(stats[k, cv2.CC_STAT_AREA] < 0.95 * area0)  # a whole disk: its centroid is its centre
-
-
-def _refine_reacquired(frame, src, ref, js, cen, radius, tol) -> None:
-    """In place on cen (N, 2): each re-found partial disk's centre from the blob of its colour nearest
-    the centroid and the rim (detect.refine_center, batched); the centroid where no blob is found."""
-    starts = [_blob_centre(frame, ref[j], cen[j], radius, tol[j]) for j in js]
-    has = np.array([s is not None for s in starts])
-    if has.any():
-        c, _ = refine_centers(
-            frame, ref, js[has], np.array([s for s in starts if s is not None]), radius, tol[js[has]], src
-        )
-        cen[js[has]] = c
 
 
 def track_lk(
