@@ -4,13 +4,17 @@ the near one never takes its motion), LK as the baseline, CoTracker3's loading p
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from animaspark import degrade
-from animaspark.config import CameraConfig, ModelConfig, RenderConfig
+from animaspark.config import CameraConfig, ExportConfig, ModelConfig, RenderConfig
 from animaspark.detect import detect_joints
 from animaspark.errors import AnimaSparkError
+from animaspark.kinematics import KinematicsConfig
+from animaspark.lift import LiftConfig
 from animaspark.pipeline import RunConfig, prepare_conditioning
 from animaspark.rig import load_rig
 from animaspark.track import TrackerConfig, Tracks, load_cotracker3, run_tracker, track_color
@@ -19,16 +23,13 @@ from animaspark.video import VideoConfig, render_reference
 from .conftest import asset
 
 
-@pytest.fixture(scope="module")
-def fox_walk():
-    from animaspark.config import ExportConfig
-    from animaspark.kinematics import KinematicsConfig
-    from animaspark.lift import LiftConfig
-
-    path = asset("fox_quaternius.glb")
+def _reference(name: str, clip: str, num_frames: int, view: str = "side"):
+    """A reference video of a shared asset's clip: the rig, run config, conditioning, video and
+    render.json's metadata, and its disks' colours, base pixels, drawn parents and radius."""
+    path = asset(name)
     rig = load_rig(path)
-    rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view="side"), render=RenderConfig(),
-                   video=VideoConfig(clip="Walk", num_frames=25), tracker=TrackerConfig(),
+    rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view=view), render=RenderConfig(),
+                   video=VideoConfig(clip=clip, num_frames=num_frames), tracker=TrackerConfig(),
                    kinematics=KinematicsConfig(), lift=LiftConfig(), export=ExportConfig(), progress=False)  # fmt: skip
     cond, meta = prepare_conditioning(rc, rig)
     video = render_reference(rig, cond.renderer, rc.video, progress=False)
@@ -36,7 +37,16 @@ def fox_walk():
     colors = np.array([j["color"] for j in meta["joints"]])
     base = np.array([j["pixel"] for j in meta["joints"]])
     parents = np.array([j["parent"] for j in meta["joints"]])
-    return video.frames, video.sequence, colors, base, parents, meta["style"]["joint_radius_px"]
+    radius = meta["style"]["joint_radius_px"]
+    return SimpleNamespace(
+        rig=rig, rc=rc, cond=cond, video=video, meta=meta, colors=colors, base=base, parents=parents, radius=radius
+    )
+
+
+@pytest.fixture(scope="module")
+def fox_walk():
+    r = _reference("fox_quaternius.glb", "Walk", 25)
+    return r.video.frames, r.video.sequence, r.colors, r.base, r.parents, r.radius
 
 
 def _run(frames, colors, base, parents, radius, name="color"):
@@ -121,19 +131,9 @@ def test_hidden_far_side_limb_does_not_copy_the_near_one():
     them 64 px (it copied the punch)."""
     from animaspark.conditioning import VISIBLE_FRACTION
 
-    path = asset("cactus_meshopt.glb")
-    rig = load_rig(path)
-    rc = RunConfig(model=ModelConfig(path=str(path)), camera=CameraConfig(view="side"), render=RenderConfig(),
-                   video=VideoConfig(clip="Punch", num_frames=49), tracker=TrackerConfig(),
-                   kinematics=_kin(), lift=_lift(), export=_export(), progress=False)  # fmt: skip
-    cond, meta = prepare_conditioning(rc, rig)
-    video = render_reference(rig, cond.renderer, rc.video, progress=False)
-    cond.renderer.close()
-    seq = video.sequence
-    colors = np.array([j["color"] for j in meta["joints"]])
-    base = np.array([j["pixel"] for j in meta["joints"]])
-    parents = np.array([j["parent"] for j in meta["joints"]])
-    radius = meta["style"]["joint_radius_px"]
+    r = _reference("cactus_meshopt.glb", "Punch", 49)
+    rig, rc, cond, video, meta = r.rig, r.rc, r.cond, r.video, r.meta
+    colors, base, parents, radius, seq = r.colors, r.base, r.parents, r.radius, r.video.sequence
     names = [j["name"] for j in meta["joints"]]
     hidden = np.flatnonzero((seq.visible < 0.5).all(axis=0))  # not even half of the disk shows, all clip long
     far = [j for j in hidden if names[j].endswith(".L") and meta["joints"][j]["hidden_by_joint"]]
@@ -172,24 +172,6 @@ def test_hidden_far_side_limb_does_not_copy_the_near_one():
             return np.linalg.norm(b - b[0], axis=-1).mean()
 
         assert bone_change(rec3) <= 1.25 * bone_change(gt3) + 1e-3, names[j]
-
-
-def _kin():
-    from animaspark.kinematics import KinematicsConfig
-
-    return KinematicsConfig()
-
-
-def _lift():
-    from animaspark.lift import LiftConfig
-
-    return LiftConfig()
-
-
-def _export():
-    from animaspark.config import ExportConfig
-
-    return ExportConfig()
 
 
 def test_lost_not_jumping_to_another_disk(fox_walk):
