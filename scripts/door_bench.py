@@ -103,8 +103,7 @@ def _one(job: tuple) -> tuple[str, list[dict], dict, list[str], str]:
     case, donor, kinds, frames, fps, cache, ref_cache, through_file, solver, lift, codes, cached_only = job
     code, extract_code = codes
     t0 = time.perf_counter()
-    st = case.asset.stat()
-    base = [code, str(case.asset.resolve()), st.st_size, st.st_mtime_ns, case.clip, case.view, frames, fps]
+    base = [code, *bm.case_ident(case), frames, fps]
     base += [solver, lift, donor.name if donor else ""]
     todo = [(k, "memory") for k in kinds]
     if through_file:

@@ -36,7 +36,7 @@ import numpy as np
 from ..assets.load import load_rig
 from ..assets.rig import subset_parents
 from ..config import CameraConfig, ExportConfig, ModelConfig, RenderConfig
-from ..io import write_npz
+from ..io import file_sha256, write_npz
 from ..motion.kinematics import KinematicsConfig
 from ..motion.lift import LiftConfig
 from ..motion.track import TrackerConfig, Tracks
@@ -216,10 +216,15 @@ class Reference:
     fps: float
 
 
+def case_ident(case: Case) -> list:
+    """What a cached render or row of the case depends on: the model file's content (not its path or
+    mtime: a fresh copy of ../shared keeps its caches), the clip and the view."""
+    return [file_sha256(case.asset), case.clip, case.view]
+
+
 def reference_case(case: Case, frames: int, fps: float, cache: Path | None) -> Reference:
     """Render (or load from `cache`) the case's reference video with the pipeline's own conditioning."""
-    st = case.asset.stat()
-    ident = [str(case.asset.resolve()), st.st_size, st.st_mtime_ns, case.clip, case.view, frames, fps]
+    ident = [*case_ident(case), frames, fps]
     key = hashlib.sha1(json.dumps([*ident, render_code_hash()]).encode()).hexdigest()[:16]
     path = cache / f"{case.asset.stem}_{re.sub(r'[^A-Za-z0-9]+', '_', case.clip)}_{key}.npz" if cache else None
     if path is not None and path.exists():

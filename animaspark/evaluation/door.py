@@ -246,8 +246,7 @@ def layered_case(
     """The case's clip as layers (or, with `other`, that clip of the rig blended in from the case's
     conditioning pose), rendered or loaded from `cache` (keyed like benchmark.reference_case)."""
     frames = len(ref.frames)
-    st = case.asset.stat()
-    ident = [str(case.asset.resolve()), st.st_size, st.st_mtime_ns, case.clip, case.view, other, frames, fps]
+    ident = [*bm.case_ident(case), other, frames, fps]
     key = hashlib.sha1(json.dumps([*ident, bm.render_code_hash(), LAYER_VERSION]).encode()).hexdigest()[:16]
     tag = re.sub(r"[^A-Za-z0-9]+", "_", f"{case.clip}_{other}" if other else case.clip)
     path = cache / f"{case.asset.stem}_{tag}_{key}_layers.npz" if cache else None
@@ -646,7 +645,7 @@ def through_file(dc: DoorCase, copy: Copy, folder: Path) -> tuple[np.ndarray, di
     """The copy written as an mp4 (io.write_video) and read back as infer.py video=file does (stages.make_video
     with a file VideoConfig, registering frame 0 to the conditioning image): (frames, registration, refusal)."""
     path = folder / f"{re.sub(r'[^A-Za-z0-9]+', '_', copy.kind)}.mp4"
-    write_video(path, copy.frames, dc.fps)
+    write_video(path, copy.frames, dc.fps, crf=0)  # lossless: the file holds the copy, not a second encode of it
     rig = dc.cs.rig
     cond, _ = prepare_conditioning(door_config(dc.case), rig)
     try:
