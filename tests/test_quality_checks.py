@@ -28,18 +28,26 @@ def texture() -> np.ndarray:
     return cv2.normalize(tex, None, 90, 200, cv2.NORM_MINMAX)
 
 
-def clip(skeleton_ahead: int = 0, ghosts: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(frames T H W 3, joints T J 2): a textured ellipse at body_centre(t) under disks at body_centre(t + ahead)."""
+def clip(
+    skeleton_ahead: int = 0, ghosts: int = 0, half_height: int = 22, bones: bool = False, mesh_gone: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """(frames T H W 3, joints T J 2): a textured ellipse at body_centre(t) under disks at body_centre(t + ahead)
+    (a thin body: half_height a little over a disk's radius, the joints on its axis; bones: grey lines between
+    the disks; mesh_gone: no mesh after frame 0, the skeleton layer alone)."""
     tex, frames, joints = texture(), [], []
+    offsets = OFFSETS if half_height >= 22 else OFFSETS * [1.0, 0.0]
     for t in range(T):
         c = body_centre(t)
         img = np.full((H, W, 3), 255, np.uint8)
         mask = np.zeros((H, W), np.uint8)
-        cv2.ellipse(mask, (int(c[0]), int(c[1])), (48, 22), 0, 0, 360, 255, -1)
+        cv2.ellipse(mask, (int(c[0]), int(c[1])), (48, half_height), 0, 0, 360, 255, -1)
         shift = np.float32([[1, 0, c[0] - 80], [0, 1, c[1] - 60]])
         moved = cv2.warpAffine(tex, shift, (W, H), borderMode=cv2.BORDER_REFLECT)
-        img[mask > 0] = np.repeat(moved[..., None], 3, axis=2).astype(np.uint8)[mask > 0]
-        px = body_centre(min(t + skeleton_ahead, T - 1)) + OFFSETS if t else c + OFFSETS
+        if not (mesh_gone and t):
+            img[mask > 0] = np.repeat(moved[..., None], 3, axis=2).astype(np.uint8)[mask > 0]
+        px = body_centre(min(t + skeleton_ahead, T - 1)) + offsets if t else c + offsets
+        for a, b in zip(px[:-1], px[1:]) if bones else ():
+            cv2.line(img, tuple(int(v) for v in a.round()), tuple(int(v) for v in b.round()), (128, 128, 128), 3)
         for p, col in zip(px, COLORS):
             cv2.circle(img, (int(round(p[0])), int(round(p[1]))), int(R), tuple(int(v) for v in 255 * col), -1)
         if ghosts and 8 <= t < 28:  # disks of joint colours on the background, moving with the body
@@ -58,6 +66,26 @@ def test_sync_peaks_at_zero_in_step_and_at_the_shift_out_of_step():
     frames, joints = clip(skeleton_ahead=3)
     bad = skeleton_mesh_sync(frames, joints, PARENTS, R)
     assert abs(bad.best_lag) == 3 and bad.lead > 0.3, (bad.best_lag, bad.corr)
+
+
+def test_sync_reads_the_mesh_under_a_thin_body_not_the_skeleton_drawn_over_it():
+    # a body little wider than its bones: the flow around a joint would follow the disks and bones drawn
+    # over the mesh (lag 0 whatever the shift) unless the skeleton layer is taken out of the frames first
+    frames, joints = clip(half_height=5, bones=True)
+    ok = skeleton_mesh_sync(frames, joints, PARENTS, R)
+    assert ok.best_lag == 0 and ok.lead == 0.0 and ok.at_zero > 0.5, (ok.best_lag, ok.corr)
+    frames, joints = clip(skeleton_ahead=3, half_height=5, bones=True)
+    bad = skeleton_mesh_sync(frames, joints, PARENTS, R)
+    assert abs(bad.best_lag) == 3 and bad.at_zero < 0.2 and bad.lead > 0.3, (bad.best_lag, bad.corr)
+
+
+def test_in_silhouette_judges_joints_with_mesh_around_them_not_thin_limbs_hidden_by_their_bones():
+    frames, joints = clip(half_height=5, bones=True)  # the mesh around the joints is mostly under the bones
+    q = checks.assess(frames, meta_of(joints), Found(joints), tracks_of(joints), positions=joints)
+    assert q.values["in_silhouette"] == 1.0 and q.passed["in_silhouette"], q.values
+    frames, joints = clip(mesh_gone=True)  # the skeleton layer alone after frame 0
+    q = checks.assess(frames, meta_of(joints), Found(joints), tracks_of(joints), positions=joints)
+    assert q.values["in_silhouette"] <= 1 / 8 and "left the mesh" in q.reasons["in_silhouette"], q.values
 
 
 def test_sync_of_a_still_clip_has_nothing_to_prefer():

@@ -27,10 +27,13 @@ import numpy as np
 
 from ..motion.detect import calibrate_colors, color_tolerance, hough_circles
 from ..video.backends import psnr
-from .sync import skeleton_mesh_sync
+from .sync import skeleton_mask, skeleton_mesh_sync
 from .verdict import QualityConfig, QualityReport, judge_values
 
 MIN_DISK_CHROMA = 90 / 255  # a joint disk's colour is saturated (max - min channel), the mesh's is not
+MESH_RING = (1.6, 4.5)  # the annulus around a joint where in_silhouette looks for its mesh, in disk radii
+MIN_MESH_FRAME0 = 0.2  # a joint is judged when the mesh fills this share of its annulus in frame 0
+MIN_MESH_SEEN = 0.05  # ... and is outside the mesh in a frame where it fills less
 
 
 @dataclass
@@ -87,7 +90,9 @@ def assess(
         "motion_px": _motion_px(tracks),
         "foreshortening": foreshortening(tracks, meta),
     }
-    sync = skeleton_mesh_sync(frames, solved, d.parents, d.radius)
+    # the skeleton layer as the video shows it: the tracked disks, the solved skeleton where none is seen
+    layer = np.where(tracks.visibility[..., None], tracks.tracks, solved)
+    sync = skeleton_mesh_sync(frames, layer, d.parents, d.radius)
     values.update(sync_lead=sync.lead, sync_lag=float(sync.best_lag), sync_corr=sync.at_zero)
     if conditioning is not None:
         values["frame0_psnr"] = psnr(frames[0], conditioning, d.background)
@@ -136,34 +141,45 @@ def _bone_spread(tracks, base: np.ndarray, parents: np.ndarray) -> float:
     return float(np.median(rel)) if rel else 1.0
 
 
-def _outside_mesh(frame: np.ndarray, pts: np.ndarray, radius: float, background: np.ndarray) -> np.ndarray:
-    """(J,) bool: the ring at 2.5 radii around each point is almost all background (no mesh there)."""
+def _mesh_around(frame: np.ndarray, pts: np.ndarray, parents: np.ndarray, radius: float, background) -> np.ndarray:
+    """(J,) share of the annulus MESH_RING radii around each point that shows the mesh: neither background nor
+    the skeleton layer drawn at `pts` (disks, bones); NaN where the annulus leaves the frame or the skeleton
+    covers it (a limb thinner than its bone shows no mesh of its own)."""
     H, W = frame.shape[:2]
-    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    out = np.zeros(len(pts), dtype=bool)
+    skeleton = skeleton_mask((H, W), pts, parents, radius) > 0
+    mesh = np.linalg.norm(frame.astype(np.float64) / 255.0 - background, axis=-1) >= 0.08
+    R = int(np.ceil(MESH_RING[1] * radius))
+    yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
+    dist = np.hypot(xx, yy)
+    ring = (dist >= MESH_RING[0] * radius) & (dist <= MESH_RING[1] * radius)
+    out = np.full(len(pts), np.nan)
     for j, (x, y) in enumerate(pts):
-        if not np.isfinite(x):
+        if not np.isfinite(x) or not np.isfinite(y):
             continue
-        xs = np.clip(np.round(x + 2.5 * radius * np.cos(ang)).astype(int), 0, W - 1)
-        ys = np.clip(np.round(y + 2.5 * radius * np.sin(ang)).astype(int), 0, H - 1)
-        ring = frame[ys, xs].astype(np.float64) / 255.0
-        bg = np.linalg.norm(ring - background, axis=1) < 0.08
-        out[j] = bg.mean() > 0.85
+        xi, yi = int(round(x)), int(round(y))
+        if yi - R < 0 or xi - R < 0 or yi + R >= H or xi + R >= W:
+            continue
+        sel = ring & ~skeleton[yi - R : yi + R + 1, xi - R : xi + R + 1]
+        if sel.sum() >= 5:
+            out[j] = mesh[yi - R : yi + R + 1, xi - R : xi + R + 1][sel].mean()
     return out
 
 
 def _in_silhouette(frames: np.ndarray, tracks, d: _Drawn) -> float:
-    """Share of seen joints with the mesh around them, on 8 frames (joints drawn outside it in frame 0 left out)."""
+    """Share of seen joints with the mesh around them, on 8 frames. Only joints with the mesh plainly around
+    them in frame 0 are judged (thin limbs hide under their bones; joints drawn beyond the mesh stay there);
+    one is outside a frame where its annulus shows (almost) no mesh."""
     vis, T = tracks.visibility, len(frames)
-    out0 = _outside_mesh(frames[0], d.base, d.radius, d.background)
+    with np.errstate(invalid="ignore"):
+        judged = _mesh_around(frames[0], d.base, d.parents, d.radius, d.background) >= MIN_MESH_FRAME0
     inside, n = 0, 0
     for t in np.linspace(0, T - 1, min(T, 8)).round().astype(int):
-        seen = vis[t] & ~out0
+        seen = vis[t] & judged
         if seen.any():
-            o = _outside_mesh(frames[t], tracks.tracks[t], d.radius, d.background)
-            inside += int((~o & seen).sum())
+            share = _mesh_around(frames[t], tracks.tracks[t], d.parents, d.radius, d.background)
+            inside += int((~(share < MIN_MESH_SEEN) & seen).sum())  # an unreadable annulus counts as inside
             n += int(seen.sum())
-    return inside / n if n else 0.0
+    return inside / n if n else 1.0
 
 
 def _extra_disks(frames: np.ndarray, tracks, positions: np.ndarray, d: _Drawn, samples: int) -> float:

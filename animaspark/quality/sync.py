@@ -1,15 +1,18 @@
 """Skeleton and mesh in step (paper §3.2's third failure mode): does the mesh around each joint move with
 the joint's disk, or a few frames before or after it?
 
-The mesh's own motion is read by dense optical flow (DIS) on the frames with the skeleton layer masked
-out, sampled in a ring around each joint's solved position (outside its disk and bones, inside the reach
-of the limb it moves); the disks' motion is the solved skeleton's; each joint's steady drift is taken out
-of both. Their correlation over the clip, with the mesh's flow delayed by `lag` frames, peaks at lag 0 on
-a faithful video and at the shift on one whose skeleton layer runs ahead of (or behind) its mesh.
+The mesh's own motion is read by dense optical flow (DIS) on frames whose skeleton layer (disks and bones,
+at the positions given) is filled in from the mesh around it, so the flow cannot follow the opaque layer
+drawn over the mesh; it is sampled in a ring around each joint (outside its disk, inside the reach of the
+limb it moves). The disks' motion is the positions' (the tracked disks, the solved skeleton where none is
+seen); each joint's steady drift is taken out of both, and a joint whose ring moves far less than its
+disk over the clip (the ring reads background, not the mesh the joint moves) is left out. Their
+correlation over the clip, with the mesh's flow delayed by `lag` frames, peaks at lag 0 on a faithful
+video and at the shift on one whose skeleton layer runs ahead of (or behind) its mesh.
 
 Shape legend (T frames, J drawn joints, L lags)
     frames     T H W 3   uint8 the video in the conditioning image's frame
-    positions  T J 2     the solved 2D skeleton (pixels; NaN where unknown)
+    positions  T J 2     the skeleton layer's joints (pixels; NaN where unknown)
     flow       T-1 J 2   the mesh's median flow in each joint's ring, frame t -> t+1 (pixels)
     velocity   T-1 J 2   the joints' motion, frame t -> t+1 (pixels)
     corr       L         the normalised correlation of flow(t) and velocity(t + lag)
@@ -26,6 +29,7 @@ import numpy as np
 SCALE = 0.5  # the flow is computed at half resolution (the rings are a few disk radii wide)
 RING = (1.6, 3.0)  # the ring around a joint where its mesh is read, in disk radii
 MIN_RING_PIXELS = 5  # a ring with fewer unmasked pixels gives no flow that frame
+MIN_FOLLOW = 0.3  # a joint is read where its ring's flow adds up to this share of its disk's motion
 MIN_MOVING_PX = 0.2  # joints moving less than this per frame (mean) leave nothing to judge: in step
 
 
@@ -75,6 +79,18 @@ def skeleton_mask(shape: tuple[int, int], pos: np.ndarray, parents: np.ndarray, 
     return m
 
 
+def without_skeleton(gray: np.ndarray, mask: np.ndarray, radius: float) -> np.ndarray:
+    """gray (H W uint8) with the pixels under `mask` filled from the mesh around them (normalised box
+    blurs): the flow then follows the mesh alone, not the opaque disks and bones drawn over it (DIS's
+    patches would carry their motion into the rings around them)."""
+    free = (mask == 0).astype(np.float32)
+    k = 2 * int(np.ceil(2 * radius)) + 1
+    num = cv2.blur(gray.astype(np.float32) * free, (k, k))
+    den = cv2.blur(free, (k, k))
+    fill = np.where(den > 1e-3, num / np.maximum(den, 1e-3), float(np.median(gray)))
+    return np.where(mask > 0, fill, gray).round().clip(0, 255).astype(np.uint8)
+
+
 def ring_flow(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, radius: float) -> np.ndarray:
     """flow T-1 J 2 (NaN where a ring has too few unmasked pixels), at SCALE, in full-resolution pixels."""
     pos, r = positions * SCALE, radius * SCALE
@@ -84,6 +100,7 @@ def ring_flow(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, ra
     ]
     H, W = small[0].shape
     masks = [skeleton_mask((H, W), p, parents, r) for p in pos]
+    small = [without_skeleton(g, m, r) for g, m in zip(small, masks, strict=True)]
     R = max(2, int(RING[1] * r))
     yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
     dist = np.hypot(xx, yy)
@@ -106,7 +123,7 @@ def ring_flow(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, ra
 
 
 def skeleton_mesh_sync(
-    frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, radius: float, max_lag: int = 6
+    frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, radius: float, max_lag: int = 10
 ) -> SyncResult:
     """The correlation of the mesh's flow around the joints with the joints' motion, at lags -max_lag..max_lag
     (at most a third of the clip's steps, so every lag compares two thirds of the clip or more)."""
@@ -116,6 +133,10 @@ def skeleton_mesh_sync(
     flow = _demeaned(ring_flow(frames, positions, parents, radius))
     vel = _demeaned(np.diff(positions, axis=0))
     flow, vel = np.nan_to_num(flow), np.nan_to_num(vel)  # unknown steps count for nothing
+    # a joint whose ring moves much less than its disk over the clip reads background, not the mesh it moves
+    # (a hand swinging in front of the sky): its timing says nothing, whatever the lag
+    reads = np.linalg.norm(flow, axis=-1).sum(0) >= MIN_FOLLOW * np.linalg.norm(vel, axis=-1).sum(0)
+    flow, vel = flow[:, reads], vel[:, reads]
     corr = np.zeros(len(lags))
     for i, lag in enumerate(lags):
         a, b = (flow[: T - 1 - lag], vel[lag:]) if lag >= 0 else (flow[-lag:], vel[: T - 1 + lag])
