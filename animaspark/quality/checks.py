@@ -82,6 +82,10 @@ def assess(
     lost = _lost(tracks, solved, d.radius)
     values = {
         "frame0_found": float(detection.found[d.shown].mean()) if d.shown.any() else 0.0,
+        # measured beside frame0_found (the door bench compares them): found in frame 0 or tracked in frames 1-2
+        "early_found": float((detection.found | tracks.visibility[1:3].any(0))[d.shown].mean())
+        if d.shown.any()
+        else 0.0,
         "visible": _visible(~lost, d.shown),
         "lost_run": _lost_run(lost, d.shown & detection.found),
         "bone_spread": _bone_spread(tracks, d.base, d.parents),
