@@ -17,6 +17,7 @@ from animaspark.errors import AnimaSparkError
 from animaspark.evaluation import benchmark as bm
 from animaspark.evaluation.lift_compare import lift_columns
 from animaspark.motion import depth as dp
+from animaspark.motion import lift as lift_mod
 from animaspark.motion.kinematics import KinematicsConfig, solve_kinematics
 from animaspark.motion.lift import LiftConfig, lift
 from animaspark.render.camera import ModelAxes, make_camera
@@ -453,6 +454,35 @@ def test_a_lost_root_disk_is_refilled_before_any_bone_reads_it():
     assert err.mean() < 0.005 and err[8:10, root].max() < 0.1 * raw
 
 
+def test_a_root_disk_seen_in_few_frames_does_not_place_the_root(monkeypatch):
+    """The cactus standing still, its Root seen in 4 of 17 frames, three of them on a disk 25 px off (a swap
+    within its reach): too little evidence to place it; auto keeps the planar solve's root, where an offset
+    interpolated from those frames would carry the swap over the whole clip."""
+    rig, idx, par, cam, gt, px, names = _hop(rise=0.0)
+    root = int(np.flatnonzero(par < 0)[0])
+    bad = px.copy()
+    bad[5:8, root] += [25.0, 0.0]
+    vis = np.ones(px.shape[:2], bool)
+    vis[:, root] = False
+    vis[[0, 5, 6, 7], root] = True
+    kin = solve_kinematics(bad, vis, px[0], par, KinematicsConfig(solver="skeleton"))
+    args = (rig, rig.rest_local, cam, idx, par, kin.phi, kin.root_px)
+    pos = lift_mod.measured_positions(bad, vis)
+    scale = np.ptp(gt[0], axis=0).max()
+
+    def root_err() -> float:
+        res = lift(*args, LiftConfig(mode="auto"), kin.bone, positions_px=pos, valid=vis)
+        return float(
+            np.linalg.norm(rig.joint_positions(rig.world(res.local))[:, idx[root]] - gt[:, root], axis=-1).max()
+        )
+
+    swap = 25.0 * cam.alpha
+    kept = root_err()
+    monkeypatch.setattr(lift_mod, "MIN_SEEN_SHARE", 0.0)  # the disk placing the root whenever it was seen
+    carried = root_err()
+    assert kept < 0.3 * swap < carried, (kept / scale, carried / scale, swap / scale)
+
+
 def test_rig_anchors_tie_an_ik_foot_to_its_leg_and_leave_out_the_video_clip():
     """The joint that stays nearest a translated one over the rig's own clips anchors it (the cactus's
     IK feet: the ends of their legs), with the largest distance between the two in those clips; the
@@ -471,3 +501,25 @@ def test_rig_anchors_tie_an_ik_foot_to_its_leg_and_leave_out_the_video_clip():
     assert names[k] == "LowerLeg.L"
     assert far_wo[j] == pytest.approx(max(np.linalg.norm(p[:, j] - p[:, k], axis=-1).max() for p in pos))
     assert np.all(far_wo <= far + 1e-12)  # fewer clips: never farther
+
+
+def test_the_second_solve_keeps_covered_joints_under_their_disk_as_the_first_does(tmp_path):
+    """The cactus's jump seen from +x: its right arm is drawn under the body for most of the clip and the
+    jump translates Body, whose subtree auto solves again in 2D; that solve keeps the covered joints under
+    their frame-0 partner disk as kinematics does (else they drift off on the smoothness prior alone and
+    auto lost 0.14 against planar here), so auto is no worse than planar by more than 0.03."""
+    case = bm.Case(asset("cactus_meshopt.glb"), "Jump", "+x", natural=False)
+    rows = bm.run_case(
+        case,
+        ["none"],
+        ["color"],
+        25,
+        16.0,
+        "skeleton",
+        None,
+        tmp_path,
+        [lift_columns(("planar",))],
+        LiftConfig(mode="auto"),
+    )
+    r = rows[0]
+    assert r["recovery"] > r["recovery_planar"] - 0.03, (r["recovery"], r["recovery_planar"])

@@ -59,6 +59,10 @@ LIFT_MODES = ("planar", "depth", "auto")
 # Gauss-Newton steps of the second 2D solve (depth/auto, translated bones free): it starts from the
 # first solve's angles; on the wide round trip 2 steps recover what 5 do (within 0.001), at 2/5 the time
 SECOND_SOLVE_ITERATIONS = 2
+# a root or translated joint whose disk is seen in fewer frames than this share has too little evidence to
+# be placed by it (a swapped or lost disk seen now and then would carry its error over the whole clip,
+# interpolated): it keeps the planar solve's position, which fits every disk at once
+MIN_SEEN_SHARE = 0.5
 
 
 @dataclass
@@ -314,6 +318,8 @@ def _translated_solve(
     planar_pos: np.ndarray,
     n: np.ndarray,
     confidence: np.ndarray | None = None,
+    covered: np.ndarray | None = None,
+    radius_px: float = 0.0,
 ) -> np.ndarray:
     """(T, J, 3): the planar lift's joints, those of the translated bones' (cut, J) subtrees with their
     in-plane positions from the 2D skeleton solve run again with those bones free: each becomes a
@@ -334,12 +340,15 @@ def _translated_solve(
     rpx = np.zeros((len(px), len(idx), 2))
     rpx[:, cut[idx]] = np.nan_to_num(px[:, idx][:, cut[idx]] - base_px[cut[idx]])
     ok = seen[:, idx]
-    obs = np.where(ok[..., None], px[:, idx], np.nan)
+    cov = None if covered is None else covered[:, idx] & ~ok
+    obs = np.where((ok | (False if cov is None else cov))[..., None], px[:, idx], np.nan)
     w = ok.astype(np.float64)
     if confidence is not None:  # as kinematics weighs the disks
         w *= np.clip(np.nan_to_num(confidence[:, idx]), 0.05, 1.0)
     x_init = x_from_angles(sk, phi[:, idx], None if bone is None else bone[:, idx], rpx)
-    sol = solve_skeleton(obs, w, base_px, sub, x_init, SolveConfig(iterations=SECOND_SOLVE_ITERATIONS), skeleton=sk)
+    sol = solve_skeleton(
+        obs, w, base_px, sub, x_init, SolveConfig(iterations=SECOND_SOLVE_ITERATIONS), sk, cov, radius_px
+    )
     q = x0[idx][None] + camera.pixel_delta_to_world(sol.positions_px - base_px[None])
     q -= (q @ n)[..., None] * n
     out = planar_pos.copy()
@@ -372,7 +381,8 @@ def _positions(
     Where a root's or translated bone's disk was not seen (seen, T J: hidden, or out of reach of the
     planar lift's position), it keeps the planar lift's position (planar0, T J 3: the first, rigid
     solve's; planar_pos may be the translated solve's) plus the offset to the measured one
-    interpolated from the frames where it was seen (none: the planar lift's)."""
+    interpolated from the frames where it was seen (seen in under MIN_SEEN_SHARE of the frames: the planar
+    lift's, as a disk seen now and then, swapped or lost, would carry its error over the whole clip)."""
     T, J = deep.shape
     meas = x0[None] + camera.pixel_delta_to_world(px - px[:1])  # T J 3: in plane, base depth
     t = np.arange(T)
@@ -382,7 +392,7 @@ def _positions(
             continue
         off = meas[:, j] - planar0[:, j]
         meas[:, j] = planar0[:, j]
-        if ok.any():
+        if ok.mean() >= MIN_SEEN_SHARE:
             meas[:, j] += np.stack([np.interp(t, t[ok], off[ok, k]) for k in range(3)], -1)
 
     def plane(v: np.ndarray) -> np.ndarray:
@@ -535,7 +545,7 @@ def _depth_lift(
     planar0 = planar_pos
     if cut.any() and root_px is not None:
         planar_pos = _translated_solve(
-            px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis, confidence
+            px, seen, camera, x0, parents, cut, phi, bone, root_px, planar_pos, n_axis, confidence, covered, radius_px
         )
         bp = planar_pos - planar_pos[:, par]
         info["solved_again"] = [sk.names[j] for j in np.flatnonzero(cut)]
@@ -622,7 +632,7 @@ def _bone_weights(sk: _BaseBones, uv, valid, known, seen, guess, rs, sig, noise,
     stretchy &= known.all(0)
     # a translated bone whose disk is seen in less than half the frames has too little evidence for a
     # translation: it stays the planar lift's rigid bone
-    rare = stretchy & (seen.mean(0) < 0.5)
+    rare = stretchy & (seen.mean(0) < MIN_SEEN_SHARE)
     stretchy &= ~rare
     for j in np.flatnonzero(rare):
         info.setdefault("planar_bones", {})[names[j]] = (
