@@ -39,7 +39,7 @@ from .export.glb import export_glb
 from .export.preview import write_preview
 from .io import jsonable, read_text, write_json, write_npz, write_png, write_video
 from .motion.detect import Detection, detect_joints
-from .motion.kinematics import KinematicsConfig, solve_kinematics
+from .motion.kinematics import KinematicsConfig, solve_kinematics, trusted_tracks
 from .motion.lift import LiftConfig, lift, measured_positions
 from .motion.track import TrackerConfig, Tracks, cotracker3_source, run_tracker
 from .paths import resolve_input
@@ -757,8 +757,9 @@ def track_summary(det: Detection, tracks: Tracks, js: DrawnJoints, drawn_hidden:
 
 def _lift(rig: Rig, base_local: np.ndarray, camera: Camera, rc: RunConfig, js: DrawnJoints, tracks: Tracks, kin):
     pos = None
+    visible, estimated = trusted_tracks(tracks.visibility, tracks.estimated, kin)
     if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
-        pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated)
+        pos = measured_positions(tracks.tracks, visible, estimated)
     return lift(
         rig,
         base_local,
@@ -770,9 +771,9 @@ def _lift(rig: Rig, base_local: np.ndarray, camera: Camera, rc: RunConfig, js: D
         rc.lift,
         kin.bone,
         positions_px=pos,
-        valid=tracks.visibility,
+        valid=visible,
         names=js.names,
-        covered=tracks.estimated,
+        covered=estimated,
         radius_px=js.radius_px,
         exclude_clip=rc.video.clip if rc.video.backend == "reference" else "",
         confidence=tracks.confidence,

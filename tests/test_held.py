@@ -87,3 +87,45 @@ def test_an_erased_limb_stays_at_its_base_pose_and_the_rest_is_recovered_as_befo
         return 1.0 - mpjpe(rec[:, keep], gt, cs.diag) / frozen
 
     assert abs(recovery(gone) - recovery(clean)) < 0.02 and recovery(clean) > 0.5, (recovery(gone), recovery(clean))
+
+
+def test_tracks_that_contradict_the_skeleton_are_left_out_and_never_worse_than_standing_still(tmp_path):
+    """Most disks' tracks swapped among themselves after frame 0 (a colour-drifted video whose disks the
+    tracker confused): the 2D solve cannot explain them, leaves those joints out (report.json
+    kinematics.contradicted_joints) and holds them toward the base pose; following them instead (the check
+    off) is worse than standing still."""
+    case = bm.Case(asset("fox_quaternius.glb"), "Walk", "side")
+    ref = bm.reference_case(case, FRAMES, 16.0, tmp_path)
+    cs = bm.case_setup(case, ref, 16.0)
+    gt = cs.gt_all[:, cs.scored]
+    frozen = mpjpe(np.broadcast_to(gt[0], gt.shape), gt, cs.diag)
+
+    def run(max_residual: float, tracks=None, detection=None):
+        rc = bm.run_config(
+            case,
+            VideoConfig(backend="reference", clip=case.clip),
+            None,
+            KinematicsConfig(solver="skeleton", max_residual=max_residual),
+            LiftConfig(mode="auto"),
+        )
+        ex = extract_motion(
+            ref.frames, ref.meta, cs.rig, cs.base_local, cs.camera, rc, tracks=tracks, detection=detection
+        )
+        rec = cs.rig.joint_positions(cs.rig.world(ex.lift.local))[:, cs.joints][:, cs.scored]
+        return ex, 1.0 - mpjpe(rec, gt, cs.diag) / frozen
+
+    clean, clean_rec = run(1.0)
+    assert clean.report["kinematics"]["contradicted_joints"] == [] and clean_rec > 0.5
+    tr = clean.tracks
+    rng = np.random.default_rng(0)
+    moved = np.flatnonzero(cs.parents >= 0)
+    swap = rng.choice(moved, size=int(0.7 * len(moved)), replace=False)
+    tracks = tr.tracks.copy()
+    tracks[1:, swap] = tr.tracks[1:, np.roll(swap, 3)]
+    vis = tr.visibility.copy()
+    vis[1:, swap] = True
+    bad = type(tr)(tracks, vis, np.where(vis, 1.0, tr.confidence), tr.tracker, dict(tr.info), tr.estimated & ~vis)
+    held, held_rec = run(1.0, bad, clean.detection)
+    _, followed_rec = run(0.0, bad, clean.detection)
+    assert held.report["kinematics"]["contradicted_joints"], held.report["kinematics"]
+    assert held_rec > -0.02 and followed_rec < held_rec - 0.1, (held_rec, followed_rec)

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..assets.rig import subset_parents
 from ..motion import depth as dp
+from ..motion.kinematics import trusted_tracks
 from ..motion.lift import LiftConfig, lift, measured_positions
 from .evaluate import mpjpe, score_joints
 
@@ -43,7 +44,8 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
             "set": "wide" if ctx.case.asset.parent.name == "wide" else "assets",
         }
         tr, kin = ex.tracks, ex.kin
-        pos = measured_positions(tr.tracks, tr.visibility, tr.estimated)
+        visible, estimated = trusted_tracks(tr.visibility, tr.estimated, kin)
+        pos = measured_positions(tr.tracks, visible, estimated)
         for m in modes:
             t0 = time.perf_counter()
             res = lift(
@@ -57,8 +59,8 @@ def lift_columns(modes: tuple[str, ...] = ("auto",), cfg: LiftConfig | None = No
                 replace(base_cfg, mode=m),
                 kin.bone,
                 positions_px=pos,
-                valid=tr.visibility,
-                covered=tr.estimated,
+                valid=visible,
+                covered=estimated,
                 radius_px=float(ctx.ref.meta["style"]["joint_radius_px"]),
                 exclude_clip=ctx.case.clip,
                 confidence=tr.confidence,

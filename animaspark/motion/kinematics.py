@@ -27,6 +27,7 @@ forward (forward kinematics from base_px), and `residual_px` (T J), its distance
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -60,6 +61,10 @@ class KinematicsConfig:
     hold_after: int = 8  # ... after this many frames (ramped in over as many again)
     cover: float = 0.5  # weight keeping a covered joint under a disk seen that frame (solve2d.SolveConfig.cover)
     iterations: int = 5  # Gauss-Newton steps at most
+    # skeleton: where the solve leaves most seen disks farther than this many disk radii from the fitted
+    # skeleton (median residual), the tracks contradict it; the joints whose own disks do so are left out
+    # and the skeleton solved again, their angles then held toward the base pose (contradicted_tracks; 0: off)
+    max_residual: float = 1.0
     extra: dict = field(default_factory=dict)
 
 
@@ -82,6 +87,9 @@ class Kinematics2D:
     bone: np.ndarray | None = None
     positions_px: np.ndarray | None = None
     residual_px: np.ndarray | None = None
+    # (J,) joints whose tracks contradict the skeleton (solver=skeleton, contradicted_tracks): left out of the
+    # solve and of the lift's evidence (trusted_tracks)
+    contradicted: np.ndarray | None = None
 
 
 def fill_tracks(tracks: np.ndarray, visible: np.ndarray, mode: str = "interpolate") -> tuple[np.ndarray, np.ndarray]:
@@ -196,6 +204,15 @@ def _solve_skeleton(
     w = np.where(visible, w, np.where(est, cfg.hidden_weight, 0.0))
     x0 = x_from_angles(sk, init.phi, init.bone, init.root_px)
     res = solve_skeleton(tracks, w, base_px, parents, x0, scfg, sk, est, radius_px)
+    bad = np.zeros(J, bool)
+    if cfg.max_residual > 0 and radius_px > 0:
+        res, bad = contradicted_tracks(
+            res,
+            w,
+            cfg.max_residual * radius_px,
+            lambda w2, out: solve_skeleton(tracks, w2, base_px, parents, x0, scfg, sk, est & ~out[None], radius_px),
+        )
+        w = np.where(bad[None], 0.0, w)
     source = np.full((T, J), 2, dtype=np.int8)  # leaves inherit their parent's rotation
     has = sk.col_phi >= 0
     source[:, has] = np.where(res.constrained[:, sk.col_phi[has]], 0, 1)
@@ -214,8 +231,49 @@ def _solve_skeleton(
         "residual_px_p95": float(np.percentile(r, 95)) if len(r) else float("nan"),
         "outlier_share": float((res.irls[w > 0] < 0.5).mean()) if (w > 0).any() else 0.0,
         "held": held_joints(sk, res.unreached),
+        "contradicted_joints": [int(j) for j in np.flatnonzero(bad)],
     }
-    return Kinematics2D(phi, delta, root_px, init.filled, source, info, res.bone, res.positions_px, res.residual_px)
+    return Kinematics2D(
+        phi, delta, root_px, init.filled, source, info, res.bone, res.positions_px, res.residual_px, bad
+    )
+
+
+def trusted_tracks(visible: np.ndarray, estimated: np.ndarray | None, kin: Kinematics2D):
+    """(visible, estimated) (T, J): the tracker's samples less those of the joints whose tracks contradict the
+    skeleton (kin.contradicted): what the lift may read positions and lengths from."""
+    est = np.zeros_like(visible) if estimated is None else estimated
+    if kin.contradicted is None or not kin.contradicted.any():
+        return visible, est
+    return visible & ~kin.contradicted[None], est & ~kin.contradicted[None]
+
+
+def contradicted_tracks(res, w: np.ndarray, max_px: float, solve, rounds: int = 3):
+    """(the solve, (J,) bool: the joints left out) where the tracks contradict the skeleton: the fit leaves
+    most seen disks (w > 0, T J) farther than max_px from it (median residual), which no rigid chain
+    explains (a colour-drifted video whose disks swapped, a tracker that followed the wrong blobs). The
+    joints whose own disks lie farther than max_px in most frames they are seen are left out and the
+    skeleton solved again (`solve(w, out)`: the weights with them zeroed, the joints out), up to `rounds`
+    times: their angles, reached by no disk left, are damped toward the base pose (SolveConfig.hold)
+    instead of following disks that are not theirs. A fit that explains most disks is kept as it is."""
+    J = w.shape[1]
+    out = np.zeros(J, bool)
+
+    def seen_residual() -> np.ndarray:
+        return np.where((w > 0) & ~out[None], res.residual_px, np.nan)
+
+    r = seen_residual()
+    if not np.isfinite(r).any() or not np.nanmedian(r) > max_px:
+        return res, out
+    for _ in range(rounds):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # joints never seen: all NaN
+            med = np.nanmedian(seen_residual(), axis=0)
+        bad = np.isfinite(med) & (med > max_px)
+        if not bad.any():
+            break
+        out |= bad
+        res = solve(np.where(out[None], 0.0, w), out)
+    return res, out
 
 
 def held_joints(sk: Skeleton2D, unreached: np.ndarray | None, share: float = 0.5) -> dict[int, float]:
