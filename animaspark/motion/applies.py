@@ -15,7 +15,17 @@ from typing import Any
 _DIRECT = ("direct", "procrustes", "longest")
 _COLOR = ("search_radius", "min_area", "partial_area", "min_rim", "max_jump", "max_color_distance")
 _COLOR += ("recolor_every", "recolor_min", "skeleton_prior")
-_SKELETON = ("robust", "robust_px", "smooth", "velocity", "local", "rigid", "hidden_weight", "iterations")
+_SKELETON = (
+    "robust",
+    "robust_px",
+    "smooth",
+    "velocity",
+    "local",
+    "rigid",
+    "hidden_weight",
+    "iterations",
+    "max_residual",
+)
 _AUTO = ("rig_stretch", "min_px", "margin", "k_noise", "stretch", "drift_share", "max_noise_px")
 
 # key -> (the setting that selects its user, the values under which it is read)
