@@ -100,12 +100,12 @@ def test_tracks_that_contradict_the_skeleton_are_left_out_and_never_worse_than_s
     gt = cs.gt_all[:, cs.scored]
     frozen = mpjpe(np.broadcast_to(gt[0], gt.shape), gt, cs.diag)
 
-    def run(max_residual: float, tracks=None, detection=None):
+    def run(max_overlong: float, tracks=None, detection=None):
         rc = bm.run_config(
             case,
             VideoConfig(backend="reference", clip=case.clip),
             None,
-            KinematicsConfig(solver="skeleton", max_residual=max_residual),
+            KinematicsConfig(solver="skeleton", max_overlong=max_overlong),
             LiftConfig(mode="auto"),
         )
         ex = extract_motion(
@@ -114,7 +114,7 @@ def test_tracks_that_contradict_the_skeleton_are_left_out_and_never_worse_than_s
         rec = cs.rig.joint_positions(cs.rig.world(ex.lift.local))[:, cs.joints][:, cs.scored]
         return ex, 1.0 - mpjpe(rec, gt, cs.diag) / frozen
 
-    clean, clean_rec = run(1.0)
+    clean, clean_rec = run(0.1)
     assert clean.report["kinematics"]["contradicted_joints"] == [] and clean_rec > 0.5
     tr = clean.tracks
     rng = np.random.default_rng(0)
@@ -125,7 +125,7 @@ def test_tracks_that_contradict_the_skeleton_are_left_out_and_never_worse_than_s
     vis = tr.visibility.copy()
     vis[1:, swap] = True
     bad = type(tr)(tracks, vis, np.where(vis, 1.0, tr.confidence), tr.tracker, dict(tr.info), tr.estimated & ~vis)
-    held, held_rec = run(1.0, bad, clean.detection)
+    held, held_rec = run(0.1, bad, clean.detection)
     _, followed_rec = run(0.0, bad, clean.detection)
     assert held.report["kinematics"]["contradicted_joints"], held.report["kinematics"]
     assert held_rec > -0.02 and followed_rec < held_rec - 0.1, (held_rec, followed_rec)

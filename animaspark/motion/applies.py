@@ -24,7 +24,7 @@ _SKELETON = (
     "rigid",
     "hidden_weight",
     "iterations",
-    "max_residual",
+    "max_overlong",
 )
 _AUTO = ("rig_stretch", "min_px", "margin", "k_noise", "stretch", "drift_share", "max_noise_px")
 

@@ -61,10 +61,11 @@ class KinematicsConfig:
     hold_after: int = 8  # ... after this many frames (ramped in over as many again)
     cover: float = 0.5  # weight keeping a covered joint under a disk seen that frame (solve2d.SolveConfig.cover)
     iterations: int = 5  # Gauss-Newton steps at most
-    # skeleton: where the solve leaves most seen disks farther than this many disk radii from the fitted
-    # skeleton (median residual), the tracks contradict it; the joints whose own disks do so are left out
-    # and the skeleton solved again, their angles then held toward the base pose (contradicted_tracks; 0: off)
-    max_residual: float = 1.0
+    # skeleton: where more than this share of the seen bones are longer in the image than a rigid bone can be
+    # (overlong_share), the tracks contradict the skeleton: the joints whose own disks lie more than a disk
+    # radius off the fit in most frames are left out and the skeleton solved again, their angles then held
+    # toward the base pose (contradicted_tracks; 0: off)
+    max_overlong: float = 0.1
     extra: dict = field(default_factory=dict)
 
 
@@ -205,11 +206,12 @@ def _solve_skeleton(
     x0 = x_from_angles(sk, init.phi, init.bone, init.root_px)
     res = solve_skeleton(tracks, w, base_px, parents, x0, scfg, sk, est, radius_px)
     bad = np.zeros(J, bool)
-    if cfg.max_residual > 0 and radius_px > 0:
+    overlong = overlong_share(tracks, visible, base_px, parents, radius_px) if radius_px > 0 else 0.0
+    if cfg.max_overlong > 0 and overlong > cfg.max_overlong:
         res, bad = contradicted_tracks(
             res,
             w,
-            cfg.max_residual * radius_px,
+            radius_px,
             lambda w2, out: solve_skeleton(tracks, w2, base_px, parents, x0, scfg, sk, est & ~out[None], radius_px),
         )
         w = np.where(bad[None], 0.0, w)
@@ -231,6 +233,7 @@ def _solve_skeleton(
         "residual_px_p95": float(np.percentile(r, 95)) if len(r) else float("nan"),
         "outlier_share": float((res.irls[w > 0] < 0.5).mean()) if (w > 0).any() else 0.0,
         "held": held_joints(sk, res.unreached),
+        "overlong_share": overlong,
         "contradicted_joints": [int(j) for j in np.flatnonzero(bad)],
     }
     return Kinematics2D(
@@ -247,23 +250,35 @@ def trusted_tracks(visible: np.ndarray, estimated: np.ndarray | None, kin: Kinem
     return visible & ~kin.contradicted[None], est & ~kin.contradicted[None]
 
 
+def overlong_share(
+    tracks: np.ndarray, visible: np.ndarray, base_px: np.ndarray, parents: np.ndarray, radius_px: float
+) -> float:
+    """The share of bone-frames with both disks seen (T, J: tracks, visible) whose image length exceeds 1.5 x
+    its base-image length (base_px, J 2) plus two disk radii: an orthographic image of a rigid bone is never
+    longer than the bone, and the base image shows it at most that foreshortened (bones under two radii
+    there are left out). Foreshortening only shortens bones; disks the tracker swapped or followed onto
+    other blobs lengthen them."""
+    par = np.maximum(parents, 0)
+    l0 = np.linalg.norm(base_px - base_px[par], axis=-1)
+    both = visible & visible[:, par] & ((parents >= 0) & (l0 >= 2 * radius_px))[None]
+    if not both.any():
+        return 0.0
+    length = np.linalg.norm(tracks - tracks[:, par], axis=-1)
+    return float((both & (length > 1.5 * l0[None] + 2 * radius_px)).sum() / both.sum())
+
+
 def contradicted_tracks(res, w: np.ndarray, max_px: float, solve, rounds: int = 3):
-    """(the solve, (J,) bool: the joints left out) where the tracks contradict the skeleton: the fit leaves
-    most seen disks (w > 0, T J) farther than max_px from it (median residual), which no rigid chain
-    explains (a colour-drifted video whose disks swapped, a tracker that followed the wrong blobs). The
-    joints whose own disks lie farther than max_px in most frames they are seen are left out and the
-    skeleton solved again (`solve(w, out)`: the weights with them zeroed, the joints out), up to `rounds`
-    times: their angles, reached by no disk left, are damped toward the base pose (SolveConfig.hold)
-    instead of following disks that are not theirs. A fit that explains most disks is kept as it is."""
+    """(the solve, (J,) bool: the joints left out) where the tracks contradict the skeleton (overlong_share):
+    the joints whose own disks (w > 0, T J) lie farther than max_px from the fit in most frames they are
+    seen are left out and the skeleton solved again (`solve(w, out)`: the weights with them zeroed, the
+    joints out), up to `rounds` times: their angles, reached by no disk left, are damped toward the base
+    pose (SolveConfig.hold) instead of following disks that are not theirs."""
     J = w.shape[1]
     out = np.zeros(J, bool)
 
     def seen_residual() -> np.ndarray:
         return np.where((w > 0) & ~out[None], res.residual_px, np.nan)
 
-    r = seen_residual()
-    if not np.isfinite(r).any() or not np.nanmedian(r) > max_px:
-        return res, out
     for _ in range(rounds):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # joints never seen: all NaN

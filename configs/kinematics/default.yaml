@@ -22,4 +22,4 @@ cover: 0.5             # a covered joint the solve puts in the open is pulled un
 hold: 0.01             # an angle no disk reaches for over hold_after frames is damped toward the base pose
 hold_after: 8          # frames (the damping ramps in over as many again)
 iterations: 5          # Gauss-Newton steps at most
-max_residual: 1.0      # where the fit leaves most seen disks over this many radii off, the joints whose disks do are left out (0: off)
+max_overlong: 0.1      # over this share of seen bones longer than a rigid bone can show: the joints whose disks the fit misses are left out (0: off)
