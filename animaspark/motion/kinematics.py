@@ -212,7 +212,9 @@ def _solve_skeleton(
             res,
             w,
             radius_px,
-            lambda w2, out: solve_skeleton(tracks, w2, base_px, parents, x0, scfg, sk, est & ~out[None], radius_px),
+            lambda w2, out: solve_skeleton(
+                tracks, w2, base_px, parents, _start_without(sk, init, out), scfg, sk, est & ~out[None], radius_px
+            ),
         )
         w = np.where(bad[None], 0.0, w)
     source = np.full((T, J), 2, dtype=np.int8)  # leaves inherit their parent's rotation
@@ -248,6 +250,14 @@ def trusted_tracks(visible: np.ndarray, estimated: np.ndarray | None, kin: Kinem
     if kin.contradicted is None or not kin.contradicted.any():
         return visible, est
     return visible & ~kin.contradicted[None], est & ~kin.contradicted[None]
+
+
+def _start_without(sk: Skeleton2D, init: Kinematics2D, out: np.ndarray) -> np.ndarray:
+    """The solve's start from the direct solution with the joints `out` (J,) at their base pose (no angle
+    change, no translation): nothing of their contradicted tracks is left to start from."""
+    keep = ~out[None]
+    bone = None if init.bone is None else np.where(keep, init.bone, 0.0)
+    return x_from_angles(sk, np.where(keep, init.phi, 0.0), bone, np.where(keep[..., None], init.root_px, 0.0))
 
 
 def overlong_share(
