@@ -701,6 +701,7 @@ def extract_motion(
                 tracks.confidence,
                 tracks.estimated,
                 js.radius_px,
+                bone_length_px(rig, base_local, camera, js.rig_joints, js.parents),
             )
         filled = {js.names[j]: int(kin.filled[:, j].sum()) for j in range(len(js.names)) if kin.filled[:, j].any()}
         held = {js.names[j]: h for j, h in kin.info.pop("held", {}).items()}
@@ -716,6 +717,13 @@ def extract_motion(
                 ", ".join(res.info["drift_fallback"][:10]),
             )
     return Extraction(det, tracks, kin, res, js.parents, report)
+
+
+def bone_length_px(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray):
+    """(J,) each drawn bone's 3D length in the base pose, in pixels of the orthographic camera (0 at roots):
+    the longest its image can be."""
+    x0 = rig.joint_positions(rig.world(base_local))[joints]
+    return np.where(parents >= 0, np.linalg.norm(x0 - x0[np.maximum(parents, 0)], axis=-1), 0.0) / camera.alpha
 
 
 def _detect(frame0: np.ndarray, js: DrawnJoints, timer: Timer, drawn_hidden: np.ndarray) -> Detection:

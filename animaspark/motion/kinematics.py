@@ -134,12 +134,15 @@ def solve_kinematics(
     confidence: np.ndarray | None = None,
     estimated: np.ndarray | None = None,
     radius_px: float = 0.0,
+    length_px: np.ndarray | None = None,
 ) -> Kinematics2D:
     """2D forward kinematics: see the module docstring for shapes and conventions.
 
     estimated (T, J): samples not seen but estimated by the tracker (a disk hidden under another);
     they are used as positions, with the weight `estimated_weight`, instead of being interpolated.
-    radius_px: the disks' radius (solver=skeleton keeps a covered joint under a seen disk; 0: not)."""
+    radius_px: the disks' radius (solver=skeleton keeps a covered joint under a seen disk; 0: not).
+    length_px (J,): each bone's 3D length in pixels (the longest its image can be; default: its base-image
+    length), for the contradicted-tracks check (overlong_share)."""
     cfg = cfg or KinematicsConfig()
     if cfg.solver not in SOLVERS:
         raise AnimaSparkError(
@@ -154,7 +157,7 @@ def solve_kinematics(
         key, val = ("robust_px", cfg.robust_px) if not cfg.robust_px > 0 else ("iterations", cfg.iterations)
         raise AnimaSparkError("config", f"kinematics.{key}", f"expected > 0, got {val}")
     if cfg.solver == "skeleton":
-        return _solve_skeleton(tracks, visible, base_px, parents, cfg, confidence, estimated, radius_px)
+        return _solve_skeleton(tracks, visible, base_px, parents, cfg, confidence, estimated, radius_px, length_px)
     kin = _solve_direct(tracks, visible, base_px, parents, cfg, confidence, estimated)
     sk = Skeleton2D.build(base_px, parents, cfg.min_bone_px)
     x = x_from_angles(sk, kin.phi, kin.bone, kin.root_px)
@@ -181,6 +184,7 @@ def _solve_skeleton(
     confidence: np.ndarray | None,
     estimated: np.ndarray | None,
     radius_px: float = 0.0,
+    length_px: np.ndarray | None = None,
 ) -> Kinematics2D:
     """solver=skeleton: solve2d.solve_skeleton started from the unsmoothed direct solution."""
     T, J = visible.shape
@@ -206,7 +210,7 @@ def _solve_skeleton(
     x0 = x_from_angles(sk, init.phi, init.bone, init.root_px)
     res = solve_skeleton(tracks, w, base_px, parents, x0, scfg, sk, est, radius_px)
     bad = np.zeros(J, bool)
-    overlong = overlong_share(tracks, visible, base_px, parents, radius_px) if radius_px > 0 else 0.0
+    overlong = overlong_share(tracks, visible, base_px, parents, radius_px, length_px) if radius_px > 0 else 0.0
     if cfg.max_overlong > 0 and overlong > cfg.max_overlong:
         res, bad = contradicted_tracks(
             res,
@@ -261,15 +265,22 @@ def _start_without(sk: Skeleton2D, init: Kinematics2D, out: np.ndarray) -> np.nd
 
 
 def overlong_share(
-    tracks: np.ndarray, visible: np.ndarray, base_px: np.ndarray, parents: np.ndarray, radius_px: float
+    tracks: np.ndarray,
+    visible: np.ndarray,
+    base_px: np.ndarray,
+    parents: np.ndarray,
+    radius_px: float,
+    length_px: np.ndarray | None = None,
 ) -> float:
     """The share of bone-frames with both disks seen (T, J: tracks, visible) whose image length exceeds 1.5 x
-    its base-image length (base_px, J 2) plus two disk radii: an orthographic image of a rigid bone is never
-    longer than the bone, and the base image shows it at most that foreshortened (bones under two radii
-    there are left out). Foreshortening only shortens bones; disks the tracker swapped or followed onto
-    other blobs lengthen them."""
+    the longest the bone can show (length_px, J: its 3D length in pixels; default its base-image length,
+    from base_px J 2) plus two disk radii: an orthographic image of a rigid bone is never longer than the
+    bone (bones under two radii are left out). Foreshortening only shortens bones; disks the tracker
+    swapped or followed onto other blobs lengthen them."""
     par = np.maximum(parents, 0)
     l0 = np.linalg.norm(base_px - base_px[par], axis=-1)
+    if length_px is not None:
+        l0 = np.maximum(l0, np.nan_to_num(np.asarray(length_px, dtype=np.float64)))
     both = visible & visible[:, par] & ((parents >= 0) & (l0 >= 2 * radius_px))[None]
     if not both.any():
         return 0.0
