@@ -392,7 +392,7 @@ def _positions(
             continue
         off = meas[:, j] - planar0[:, j]
         meas[:, j] = planar0[:, j]
-        if ok.mean() >= MIN_SEEN_SHARE:
+        if ok.any() and ok.mean() >= MIN_SEEN_SHARE:
             meas[:, j] += np.stack([np.interp(t, t[ok], off[ok, k]) for k in range(3)], -1)
 
     def plane(v: np.ndarray) -> np.ndarray:
