@@ -39,7 +39,7 @@ from .export.glb import export_glb
 from .export.preview import write_preview
 from .io import jsonable, read_text, write_json, write_npz, write_png, write_video
 from .motion.detect import Detection, detect_joints
-from .motion.kinematics import KinematicsConfig, solve_kinematics
+from .motion.kinematics import KinematicsConfig, solve_kinematics, trusted_tracks
 from .motion.lift import LiftConfig, lift, measured_positions
 from .motion.track import TrackerConfig, Tracks, cotracker3_source, run_tracker
 from .paths import resolve_input
@@ -701,6 +701,7 @@ def extract_motion(
                 tracks.confidence,
                 tracks.estimated,
                 js.radius_px,
+                bone_length_px(rig, base_local, camera, js.rig_joints, js.parents),
             )
         filled = {js.names[j]: int(kin.filled[:, j].sum()) for j in range(len(js.names)) if kin.filled[:, j].any()}
         held = {js.names[j]: h for j, h in kin.info.pop("held", {}).items()}
@@ -716,6 +717,13 @@ def extract_motion(
                 ", ".join(res.info["drift_fallback"][:10]),
             )
     return Extraction(det, tracks, kin, res, js.parents, report)
+
+
+def bone_length_px(rig: Rig, base_local: np.ndarray, camera: Camera, joints: np.ndarray, parents: np.ndarray):
+    """(J,) each drawn bone's 3D length in the base pose, in pixels of the orthographic camera (0 at roots):
+    the longest its image can be."""
+    x0 = rig.joint_positions(rig.world(base_local))[joints]
+    return np.where(parents >= 0, np.linalg.norm(x0 - x0[np.maximum(parents, 0)], axis=-1), 0.0) / camera.alpha
 
 
 def _detect(frame0: np.ndarray, js: DrawnJoints, timer: Timer, drawn_hidden: np.ndarray) -> Detection:
@@ -757,8 +765,9 @@ def track_summary(det: Detection, tracks: Tracks, js: DrawnJoints, drawn_hidden:
 
 def _lift(rig: Rig, base_local: np.ndarray, camera: Camera, rc: RunConfig, js: DrawnJoints, tracks: Tracks, kin):
     pos = None
+    visible, estimated = trusted_tracks(tracks.visibility, tracks.estimated, kin)
     if rc.lift.mode != "planar":  # depth / auto read bone lengths off the measured disks
-        pos = measured_positions(tracks.tracks, tracks.visibility, tracks.estimated)
+        pos = measured_positions(tracks.tracks, visible, estimated)
     return lift(
         rig,
         base_local,
@@ -770,9 +779,9 @@ def _lift(rig: Rig, base_local: np.ndarray, camera: Camera, rc: RunConfig, js: D
         rc.lift,
         kin.bone,
         positions_px=pos,
-        valid=tracks.visibility,
+        valid=visible,
         names=js.names,
-        covered=tracks.estimated,
+        covered=estimated,
         radius_px=js.radius_px,
         exclude_clip=rc.video.clip if rc.video.backend == "reference" else "",
         confidence=tracks.confidence,

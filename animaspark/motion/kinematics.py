@@ -27,6 +27,7 @@ forward (forward kinematics from base_px), and `residual_px` (T J), its distance
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -60,6 +61,11 @@ class KinematicsConfig:
     hold_after: int = 8  # ... after this many frames (ramped in over as many again)
     cover: float = 0.5  # weight keeping a covered joint under a disk seen that frame (solve2d.SolveConfig.cover)
     iterations: int = 5  # Gauss-Newton steps at most
+    # skeleton: where more than this share of the seen bones are longer in the image than a rigid bone can be
+    # (overlong_share), the tracks contradict the skeleton: the joints whose own disks lie more than a disk
+    # radius off the fit in most frames are left out and the skeleton solved again, their angles then held
+    # toward the base pose (contradicted_tracks; 0: off)
+    max_overlong: float = 0.1
     extra: dict = field(default_factory=dict)
 
 
@@ -82,6 +88,9 @@ class Kinematics2D:
     bone: np.ndarray | None = None
     positions_px: np.ndarray | None = None
     residual_px: np.ndarray | None = None
+    # (J,) joints whose tracks contradict the skeleton (solver=skeleton, contradicted_tracks): left out of the
+    # solve and of the lift's evidence (trusted_tracks)
+    contradicted: np.ndarray | None = None
 
 
 def fill_tracks(tracks: np.ndarray, visible: np.ndarray, mode: str = "interpolate") -> tuple[np.ndarray, np.ndarray]:
@@ -125,12 +134,15 @@ def solve_kinematics(
     confidence: np.ndarray | None = None,
     estimated: np.ndarray | None = None,
     radius_px: float = 0.0,
+    length_px: np.ndarray | None = None,
 ) -> Kinematics2D:
     """2D forward kinematics: see the module docstring for shapes and conventions.
 
     estimated (T, J): samples not seen but estimated by the tracker (a disk hidden under another);
     they are used as positions, with the weight `estimated_weight`, instead of being interpolated.
-    radius_px: the disks' radius (solver=skeleton keeps a covered joint under a seen disk; 0: not)."""
+    radius_px: the disks' radius (solver=skeleton keeps a covered joint under a seen disk; 0: not).
+    length_px (J,): each bone's 3D length in pixels (the longest its image can be; default: its base-image
+    length), for the contradicted-tracks check (overlong_share)."""
     cfg = cfg or KinematicsConfig()
     if cfg.solver not in SOLVERS:
         raise AnimaSparkError(
@@ -145,7 +157,7 @@ def solve_kinematics(
         key, val = ("robust_px", cfg.robust_px) if not cfg.robust_px > 0 else ("iterations", cfg.iterations)
         raise AnimaSparkError("config", f"kinematics.{key}", f"expected > 0, got {val}")
     if cfg.solver == "skeleton":
-        return _solve_skeleton(tracks, visible, base_px, parents, cfg, confidence, estimated, radius_px)
+        return _solve_skeleton(tracks, visible, base_px, parents, cfg, confidence, estimated, radius_px, length_px)
     kin = _solve_direct(tracks, visible, base_px, parents, cfg, confidence, estimated)
     sk = Skeleton2D.build(base_px, parents, cfg.min_bone_px)
     x = x_from_angles(sk, kin.phi, kin.bone, kin.root_px)
@@ -172,6 +184,7 @@ def _solve_skeleton(
     confidence: np.ndarray | None,
     estimated: np.ndarray | None,
     radius_px: float = 0.0,
+    length_px: np.ndarray | None = None,
 ) -> Kinematics2D:
     """solver=skeleton: solve2d.solve_skeleton started from the unsmoothed direct solution."""
     T, J = visible.shape
@@ -196,6 +209,18 @@ def _solve_skeleton(
     w = np.where(visible, w, np.where(est, cfg.hidden_weight, 0.0))
     x0 = x_from_angles(sk, init.phi, init.bone, init.root_px)
     res = solve_skeleton(tracks, w, base_px, parents, x0, scfg, sk, est, radius_px)
+    bad = np.zeros(J, bool)
+    overlong = overlong_share(tracks, visible, base_px, parents, radius_px, length_px) if radius_px > 0 else 0.0
+    if cfg.max_overlong > 0 and overlong > cfg.max_overlong:
+        res, bad = contradicted_tracks(
+            res,
+            w,
+            radius_px,
+            lambda w2, out: solve_skeleton(
+                tracks, w2, base_px, parents, _start_without(sk, init, out), scfg, sk, est & ~out[None], radius_px
+            ),
+        )
+        w = np.where(bad[None], 0.0, w)
     source = np.full((T, J), 2, dtype=np.int8)  # leaves inherit their parent's rotation
     has = sk.col_phi >= 0
     source[:, has] = np.where(res.constrained[:, sk.col_phi[has]], 0, 1)
@@ -214,8 +239,77 @@ def _solve_skeleton(
         "residual_px_p95": float(np.percentile(r, 95)) if len(r) else float("nan"),
         "outlier_share": float((res.irls[w > 0] < 0.5).mean()) if (w > 0).any() else 0.0,
         "held": held_joints(sk, res.unreached),
+        "overlong_share": overlong,
+        "contradicted_joints": [int(j) for j in np.flatnonzero(bad)],
     }
-    return Kinematics2D(phi, delta, root_px, init.filled, source, info, res.bone, res.positions_px, res.residual_px)
+    return Kinematics2D(
+        phi, delta, root_px, init.filled, source, info, res.bone, res.positions_px, res.residual_px, bad
+    )
+
+
+def trusted_tracks(visible: np.ndarray, estimated: np.ndarray | None, kin: Kinematics2D):
+    """(visible, estimated) (T, J): the tracker's samples less those of the joints whose tracks contradict the
+    skeleton (kin.contradicted): what the lift may read positions and lengths from."""
+    est = np.zeros_like(visible) if estimated is None else estimated
+    if kin.contradicted is None or not kin.contradicted.any():
+        return visible, est
+    return visible & ~kin.contradicted[None], est & ~kin.contradicted[None]
+
+
+def _start_without(sk: Skeleton2D, init: Kinematics2D, out: np.ndarray) -> np.ndarray:
+    """The solve's start from the direct solution with the joints `out` (J,) at their base pose (no angle
+    change, no translation): nothing of their contradicted tracks is left to start from."""
+    keep = ~out[None]
+    bone = None if init.bone is None else np.where(keep, init.bone, 0.0)
+    return x_from_angles(sk, np.where(keep, init.phi, 0.0), bone, np.where(keep[..., None], init.root_px, 0.0))
+
+
+def overlong_share(
+    tracks: np.ndarray,
+    visible: np.ndarray,
+    base_px: np.ndarray,
+    parents: np.ndarray,
+    radius_px: float,
+    length_px: np.ndarray | None = None,
+) -> float:
+    """The share of bone-frames with both disks seen (T, J: tracks, visible) whose image length exceeds 1.5 x
+    the longest the bone can show (length_px, J: its 3D length in pixels; default its base-image length,
+    from base_px J 2) plus two disk radii: an orthographic image of a rigid bone is never longer than the
+    bone (bones under two radii are left out). Foreshortening only shortens bones; disks the tracker
+    swapped or followed onto other blobs lengthen them."""
+    par = np.maximum(parents, 0)
+    l0 = np.linalg.norm(base_px - base_px[par], axis=-1)
+    if length_px is not None:
+        l0 = np.maximum(l0, np.nan_to_num(np.asarray(length_px, dtype=np.float64)))
+    both = visible & visible[:, par] & ((parents >= 0) & (l0 >= 2 * radius_px))[None]
+    if not both.any():
+        return 0.0
+    length = np.linalg.norm(tracks - tracks[:, par], axis=-1)
+    return float((both & (length > 1.5 * l0[None] + 2 * radius_px)).sum() / both.sum())
+
+
+def contradicted_tracks(res, w: np.ndarray, max_px: float, solve, rounds: int = 3):
+    """(the solve, (J,) bool: the joints left out) where the tracks contradict the skeleton (overlong_share):
+    the joints whose own disks (w > 0, T J) lie farther than max_px from the fit in most frames they are
+    seen are left out and the skeleton solved again (`solve(w, out)`: the weights with them zeroed, the
+    joints out), up to `rounds` times: their angles, reached by no disk left, are damped toward the base
+    pose (SolveConfig.hold) instead of following disks that are not theirs."""
+    J = w.shape[1]
+    out = np.zeros(J, bool)
+
+    def seen_residual() -> np.ndarray:
+        return np.where((w > 0) & ~out[None], res.residual_px, np.nan)
+
+    for _ in range(rounds):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # joints never seen: all NaN
+            med = np.nanmedian(seen_residual(), axis=0)
+        bad = np.isfinite(med) & (med > max_px)
+        if not bad.any():
+            break
+        out |= bad
+        res = solve(np.where(out[None], 0.0, w), out)
+    return res, out
 
 
 def held_joints(sk: Skeleton2D, unreached: np.ndarray | None, share: float = 0.5) -> dict[int, float]:
