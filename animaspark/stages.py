@@ -583,11 +583,11 @@ def _gate(rc: RunConfig, scored: list[tuple], candidates: list[dict]) -> tuple:
     q = best[0]
     if rc.quality_gate and not q.passed.get("frame0_found", True):
         # joints not found in frame 0 have no motion to export, whatever the backend (reference included)
-        shown = q.values["frame0_found"]
+        shown = q.values.get("early_found", q.values["frame0_found"])
         err = AnimaSparkError(
             "video",
             "frame 0",
-            f"found {shown:.0%} of the joints the conditioning image shows, "
+            f"found {shown:.0%} of the joints the conditioning image shows (in frame 0 or tracked in frames 1-2), "
             f"expected at least {rc.quality.min_frame0_found:.0%} (quality.min_frame0_found); "
             "nothing exported; quality_gate=false goes on anyway",
         )

@@ -1,7 +1,8 @@
 """The quality checks (paper §3.2's failure modes): one set that ranks a run's candidates, gates what it
 exports, filters curation's teacher clips and scores training's validation videos.
 
-    frame0_found    joints blurred or vanishing: share of the joints conditioning.png shows found in frame 0
+    frame0_found    joints blurred or vanishing: share of the joints conditioning.png shows found in frame 0 (or
+                    tracked in frames 1-2: early_found)
     visible         joints blurred or vanishing: mean share of frames those joints are tracked (or covered)
     lost_joint      joints blurred or vanishing: longest run of frames a frame-0 joint is lost, share of the clip
     extra_disks     hallucinated joints: disks of joint colours matching no joint, beyond frame 0's
@@ -82,7 +83,8 @@ def assess(
     lost = _lost(tracks, solved, d.radius)
     values = {
         "frame0_found": float(detection.found[d.shown].mean()) if d.shown.any() else 0.0,
-        # measured beside frame0_found (the door bench compares them): found in frame 0 or tracked in frames 1-2
+        # what the frame0_found check judges: found in frame 0, or tracked in frames 1-2 (harsh colour drift can
+        # hide a disk from frame 0's detection that the tracker finds a frame later)
         "early_found": float((detection.found | tracks.visibility[1:3].any(0))[d.shown].mean())
         if d.shown.any()
         else 0.0,

@@ -25,7 +25,7 @@ CHECKS = (
 
 @dataclass
 class QualityConfig:
-    min_frame0_found: float = 0.7  # share of the joints render.json shows that frame 0 must show
+    min_frame0_found: float = 0.7  # share of the joints render.json shows found in frame 0 or tracked in frames 1-2
     min_visible: float = 0.6  # mean share of frames a shown joint is seen
     max_lost_fraction: float = 0.45  # longest run of frames a frame-0 joint is lost, share of the clip
     min_bone_stability: float = 0.7  # 1 - median relative spread of bone lengths in the image
@@ -33,8 +33,8 @@ class QualityConfig:
     max_extra_disks: int = 2  # coloured disks matching no joint, beyond those of frame 0
     min_motion_px: float = 1.0  # mean per-joint motion (std over time, pixels)
     max_foreshortening: float = 0.8  # 90th percentile of |bone length / frame-0 length - 1|
-    max_sync_lead: float = 0.2  # how much better another lag explains the mesh's flow around the joints
-    min_frame0_psnr: float = 22.0  # frame 0 vs the conditioning image, dB (checked where the image is given)
+    max_sync_lead: float = 0.1  # how much better another lag explains the mesh's flow around the joints
+    min_frame0_psnr: float = 25.5  # frame 0 vs the conditioning image, dB (checked where the image is given)
     extra: dict = field(default_factory=dict)
 
 
@@ -71,11 +71,13 @@ def judge_values(values: dict[str, float], cfg: QualityConfig, view: str) -> Qua
     """Scores, passes and the failed checks' reasons from the measured values (checks.assess's; the door
     benchmark applies other thresholds to cached values)."""
     v, c = values, cfg
+    start = v.get("early_found", v["frame0_found"])  # a disk frame 0's detection missed but tracked right after
     checks = {  # name: (score, passed, reason when failing)
         "frame0_found": (
-            v["frame0_found"],
-            v["frame0_found"] >= c.min_frame0_found,
-            f"joints vanished in frame 0 ({v['frame0_found']:.2f} < {c.min_frame0_found})",
+            start,
+            start >= c.min_frame0_found,
+            f"joints missing at the start ({start:.2f} of those conditioning.png shows found in frame 0 or "
+            f"tracked in frames 1-2 < {c.min_frame0_found})",
         ),
         "visible": (
             v["visible"],
