@@ -99,7 +99,9 @@ def assess(
     # the skeleton layer as the video shows it: the tracked disks, the solved skeleton where none is seen
     layer = np.where(tracks.visibility[..., None], tracks.tracks, solved)
     sync = skeleton_mesh_sync(frames, layer, d.parents, d.radius)
-    values.update(sync_lead=sync.lead, sync_lag=float(sync.best_lag), sync_corr=sync.at_zero)
+    values.update(
+        sync_lead=sync.lead, sync_lag=float(sync.best_lag), sync_corr=sync.at_zero, sync_steps=float(len(frames) - 1)
+    )
     if conditioning is not None:
         values["frame0_psnr"] = psnr(frames[0], conditioning, d.background)
     return judge_values(values, cfg, d.view)

@@ -23,6 +23,9 @@ CHECKS = (
 )
 
 
+SYNC_STEPS = 48  # the clip length (frame steps) max_sync_lead was measured at: the door bench's 49 frames
+
+
 @dataclass
 class QualityConfig:
     min_frame0_found: float = 0.7  # share of the joints render.json shows found in frame 0 or tracked in frames 1-2
@@ -33,7 +36,7 @@ class QualityConfig:
     max_extra_disks: int = 2  # coloured disks matching no joint, beyond those of frame 0
     min_motion_px: float = 1.0  # mean per-joint motion (std over time, pixels)
     max_foreshortening: float = 0.8  # 90th percentile of |bone length / frame-0 length - 1|
-    max_sync_lead: float = 0.1  # how much better another lag explains the mesh's flow around the joints
+    max_sync_lead: float = 0.1  # how much better another lag explains the mesh's flow (49 frames; more on shorter)
     min_frame0_psnr: float = 25.5  # frame 0 vs the conditioning image, dB (checked where the image is given)
     extra: dict = field(default_factory=dict)
 
@@ -72,6 +75,8 @@ def judge_values(values: dict[str, float], cfg: QualityConfig, view: str) -> Qua
     benchmark applies other thresholds to cached values)."""
     v, c = values, cfg
     start = v.get("early_found", v["frame0_found"])  # a disk frame 0's detection missed but tracked right after
+    # max_sync_lead holds for SYNC_STEPS frame steps; a correlation over fewer is noisier (~ 1 / sqrt(steps))
+    lead_max = c.max_sync_lead * max(1.0, float(np.sqrt(SYNC_STEPS / max(1.0, v.get("sync_steps", SYNC_STEPS)))))
     checks = {  # name: (score, passed, reason when failing)
         "frame0_found": (
             start,
@@ -110,10 +115,10 @@ def judge_values(values: dict[str, float], cfg: QualityConfig, view: str) -> Qua
             f"motion out of the {view} plane (foreshortening {v['foreshortening']:.2f} > {c.max_foreshortening})",
         ),
         "in_step": (
-            float(np.clip(1.0 - v["sync_lead"] / (2 * c.max_sync_lead), 0, 1)),
-            v["sync_lead"] <= c.max_sync_lead,
+            float(np.clip(1.0 - v["sync_lead"] / (2 * lead_max), 0, 1)),
+            v["sync_lead"] <= lead_max,
             f"skeleton and mesh out of step (the mesh's flow follows the joints {v['sync_lag']:+.0f} frames off: "
-            f"correlation {v['sync_lead']:.2f} above in step > {c.max_sync_lead})",
+            f"correlation {v['sync_lead']:.2f} above in step > {lead_max:.2f})",
         ),
         "bone_stability": (
             float(np.clip(1.0 - v["bone_spread"], 0, 1)),

@@ -18,5 +18,6 @@ max_extra_disks: 2         # faithful max 6 (the lost harsh copy), else <= 2; 4 
 min_motion_px: 1.0
 max_lost_fraction: 0.45    # faithful max 0.43 (harsh); a joint erased for half the clip reads 0.49: a thin margin
 max_foreshortening: 0.8    # clean wide clips (dinosaur attacks, a dance) read 0.5-0.62: 0.35 refused 18% of faithful copies
-max_sync_lead: 0.1         # faithful max 0.065 (276 copies); the lowest shifted skeletons 0.078 (a fish, shift 2), 0.11-0.17
+max_sync_lead: 0.1         # at 49 frames (x sqrt(48/steps) on shorter clips): faithful max 0.065 (276 copies; 24-frame
+                           # synthetic clips 0.136 against 0.144); the lowest shifted skeletons 0.078 (a fish, shift 2), 0.11-0.17
 min_frame0_psnr: 25.5      # faithful min 26.3 dB (harsh rung; quarter size, colour-fitted); late starts, mirrors <= 25.2
