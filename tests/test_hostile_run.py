@@ -637,6 +637,9 @@ def test_interrupt_removes_what_the_run_made(tmp_path, sig, code):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # as from a terminal: a suite started in the background (`cmd &` in a script) inherits SIGINT ignored,
+        # and Python then never raises KeyboardInterrupt
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     t0 = time.time()
     while not (out / "render.json").exists() and p.poll() is None and time.time() - t0 < 60:
