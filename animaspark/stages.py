@@ -583,7 +583,7 @@ def _gate(rc: RunConfig, scored: list[tuple], candidates: list[dict]) -> tuple:
     q = best[0]
     if rc.quality_gate and not q.passed.get("frame0_found", True):
         # joints not found in frame 0 have no motion to export, whatever the backend (reference included)
-        shown = q.values.get("early_found", q.values["frame0_found"])
+        shown = q.scores["frame0_found"]  # the share the check judged (quality.verdict: early_found)
         err = AnimaSparkError(
             "video",
             "frame 0",
