@@ -207,6 +207,7 @@ def _report(args, cases: list[bm.Case], kinds: list[str], rows: list[dict], info
     text += ["## ROC per check (roc_*.png)", "", dr.roc_table(roc, len(faithful), len(bad)), ""]
     text += ["## Ranking: QualityReport.total against recovery", "", rank_text, ""]
     text += ["## Curation: the door as the teacher clips' filter", "", dr.curation_table(rows), ""]
+    text += ["## Held out: the operating point chosen without the rig it judges", "", dr.holdout(rows)[0], ""]
     text += ["## Worst misses (damaging failures the door let through; misses.png)", "", dr.worst_table(misses), ""]
     text += ["## False refusals (faithful copies refused; false_refusals.png)", "", dr.worst_table(refusals), ""]
     if any(r.get("route") == "file" for r in rows):

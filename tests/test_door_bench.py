@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 
 import numpy as np
+import pytest
 
 from animaspark.evaluation import benchmark as bm
 from animaspark.evaluation import door
@@ -156,3 +157,24 @@ def test_report_damage_roc_and_ranking():
     assert "| x | m | 1 | 1.00 |" in dr.failure_table(rows)  # the damaging failure is caught
     _, summary = dr.ranking(rows)
     assert summary["clips"] == 1 and summary["mean"] == 1.0  # total ranks the four copies as recovery does
+
+
+def test_holdout_refuses_a_rig_whose_faithful_copies_lie_beyond_the_others():
+    base = {"frame0_found": 1.0, "early_found": 1.0, "visible": 1.0, "lost_run": 0.0, "extra_disks": 0.0}
+    base |= {"in_silhouette": 1.0, "motion_px": 5.0, "foreshortening": 0.1, "sync_lag": 0.0, "bone_spread": 0.05}
+
+    def row(asset, kind, family, lead, rec):
+        values = {f"value_{k}": v for k, v in (base | {"sync_lead": lead, "frame0_psnr": 35.0}).items()}
+        out = {"case": f"{asset}:clip:side", "asset": asset, "kind": kind, "family": family, "mode": "desync"}
+        return out | {"recovery": rec, "status": "ok", "reg_refused": False} | values
+
+    rows = [
+        row(a, f"f{i}", "faithful", lead, 0.9) for a, lead in [("a", 0.03), ("b", 0.03), ("c", 0.09)] for i in range(3)
+    ]
+    rows = [row(r["asset"], "none", "faithful", r["value_sync_lead"], 0.9) for r in rows[::3]] + rows
+    rows += [row("a", "shift:4", "failure", 0.2, 0.1)]
+    dr.add_damage(rows)
+    text, summary = dr.holdout(rows)
+    assert summary["faithful"] == (1.0, 8 / 12)  # today's 0.1 passes c; the others' edge (0.03) + margin does not
+    assert summary["damaging, all"] == (1.0, 1.0) and "max_sync_lead" in text
+    assert dr.shipped_margins(rows, door.QualityConfig())["max_sync_lead"] == pytest.approx(0.1 - 0.09)

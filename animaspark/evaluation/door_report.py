@@ -13,13 +13,28 @@ refusal rate, catch rate).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import spearmanr
 
+from ..quality.verdict import QualityConfig
+from .door import rejudge
+
 DAMAGE_BAR = 0.3  # the issue's bar: a failure that costs more recovery than this must be refused or flagged
 SETS = ("all", "assets", "wide")
+# The thresholds the held-out check chooses again on each fold: QualityConfig field -> (the value it bounds,
+# the side faithful copies lie on). The others (counts, pixels, the plane) are not fitted to the bench.
+FITTED = {
+    "min_frame0_found": ("early_found", "min"),
+    "min_visible": ("visible", "min"),
+    "max_lost_fraction": ("lost_run", "max"),
+    "min_in_silhouette": ("in_silhouette", "min"),
+    "max_sync_lead": ("sync_lead", "max"),
+    "min_frame0_psnr": ("frame0_psnr", "min"),
+}
+HOLDOUT_Q = 0.01  # a fold's threshold starts at this quantile of its training faithful values (their edge)
 
 
 def add_damage(rows: list[dict]) -> None:
@@ -187,34 +202,60 @@ def plot_roc(roc: dict[str, dict], out_dir: Path) -> list[Path]:
     return paths
 
 
-def ranking(rows: list[dict]) -> tuple[str, dict]:
-    """Spearman correlation of QualityReport.total with recovery over each clip's copies (faithful and failed,
-    memory route): per clip, their mean and median, and pooled over every row. Returns (table, summary)."""
-    rows = [r for r in memory_rows(rows) if r.get("status") == "ok" and np.isfinite(r.get("total", np.nan))]
+def gate_order(r: dict) -> float:
+    """The order best-of-K picks candidates in (stages.choose_video): the passing ones first, then by total."""
+    return float(bool(r.get("passed"))) + float(r["total"])
+
+
+def spearman_summary(rows: list[dict], key) -> dict:
+    """Spearman(key(row), recovery) per clip over its copies (>= 3): their mean and median, and pooled."""
     per = {}
     for case in dict.fromkeys(r["case"] for r in rows):
         sel = [r for r in rows if r["case"] == case and np.isfinite(r["recovery"])]
         if len(sel) >= 3:
-            rho = spearmanr([r["total"] for r in sel], [r["recovery"] for r in sel]).statistic
-            best = max(sel, key=lambda r: r["total"])
-            per[case] = (float(rho), len(sel), best["kind"], best["recovery"], max(r["recovery"] for r in sel))
-    rhos = np.array([v[0] for v in per.values()], dtype=float)
-    pooled = spearmanr([r["total"] for r in rows], [r["recovery"] for r in rows]).statistic if len(rows) > 2 else np.nan
-    summary = {
+            per[case] = float(spearmanr([key(r) for r in sel], [r["recovery"] for r in sel]).statistic)
+    rhos = np.array(list(per.values()), dtype=float)
+    pooled = spearmanr([key(r) for r in rows], [r["recovery"] for r in rows]).statistic if len(rows) > 2 else np.nan
+    return {
         "clips": len(per),
         "mean": float(np.nanmean(rhos)) if len(rhos) else np.nan,
         "median": float(np.nanmedian(rhos)) if len(rhos) else np.nan,
         "pooled": float(pooled),
+        "per": per,
     }
-    lines = [
-        f"Spearman(total, recovery): mean over {summary['clips']} clips {_fmt(summary['mean'])}, median "
-        f"{_fmt(summary['median'])}, pooled over {len(rows)} rows {_fmt(summary['pooled'])}.",
+
+
+def ranking(rows: list[dict]) -> tuple[str, dict]:
+    """Spearman correlation of QualityReport.total with recovery over each clip's copies (faithful and failed,
+    memory route): per clip, their mean and median, and pooled over every row; the same for the order the
+    gate picks in (gate_order) and both without the other clips of the rig (which no check reads). Returns
+    (table, summary of total over every copy, with the others under 'gate', 'total_seen', 'gate_seen')."""
+    rows = [r for r in memory_rows(rows) if r.get("status") == "ok" and np.isfinite(r.get("total", np.nan))]
+    seen = [r for r in rows if not r["kind"].startswith("other_clip")]
+    summary = spearman_summary(rows, lambda r: r["total"])
+    summary["gate"] = spearman_summary(rows, gate_order)
+    summary["total_seen"] = spearman_summary(seen, lambda r: r["total"])
+    summary["gate_seen"] = spearman_summary(seen, gate_order)
+    lines = ["| order | copies | clips | mean | median | pooled |", "|---|---|---|---|---|---|"]
+    for name, s, n in [
+        ("total", summary, len(rows)),
+        ("gate (passing first, then total)", summary["gate"], len(rows)),
+        ("total, other clips left out", summary["total_seen"], len(seen)),
+        ("gate, other clips left out", summary["gate_seen"], len(seen)),
+    ]:
+        lines.append(f"| {name} | {n} | {s['clips']} | {_fmt(s['mean'])} | {_fmt(s['median'])} | {_fmt(s['pooled'])} |")
+    lines += [
         "",
         "| case | copies | Spearman | highest total: kind | its recovery | best recovery |",
         "|---|---|---|---|---|---|",
     ]
-    for case, (rho, n, kind, rec, top) in per.items():
-        lines.append(f"| {case} | {n} | {_fmt(rho)} | {kind} | {_fmt(rec, 3)} | {_fmt(top, 3)} |")
+    for case, rho in summary["per"].items():
+        sel = [r for r in rows if r["case"] == case and np.isfinite(r["recovery"])]
+        best = max(sel, key=lambda r: r["total"])
+        lines.append(
+            f"| {case} | {len(sel)} | {_fmt(rho)} | {best['kind']} | {_fmt(best['recovery'], 3)} | "
+            f"{_fmt(max(r['recovery'] for r in sel), 3)} |"
+        )
     return "\n".join(lines), summary
 
 
@@ -237,6 +278,16 @@ def curation_table(rows: list[dict], failure_rate: float = 0.6, batch: int = 100
         (
             f"damaging (> {DAMAGE_BAR})",
             [r for r in rows if r["family"] == "failure" and r.get("damage", 0) > DAMAGE_BAR],
+        ),
+        (
+            "damaging, other clips of the rig left out",
+            [
+                r
+                for r in rows
+                if r["family"] == "failure"
+                and r.get("damage", 0) > DAMAGE_BAR
+                and not r["kind"].startswith("other_clip")
+            ],
         ),
     ]:
         if not good or not bad:
@@ -304,3 +355,89 @@ def file_table(rows: list[dict]) -> str:
             f"{_fmt(_rate([f for _, f in pairs], 'door', False))} |"
         )
     return "\n".join(lines)
+
+
+def faithful_edge(rows: list[dict], key: str, side: str, q: float = HOLDOUT_Q) -> float:
+    """The q-quantile of the faithful rows' value_<key> on the side a threshold refuses (low for 'min')."""
+    v = np.array([float(r.get(f"value_{key}", np.nan)) for r in rows if r["family"] == "faithful"], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.quantile(v, q if side == "min" else 1.0 - q)) if len(v) else float("nan")
+
+
+def shipped_margins(rows: list[dict], cfg: QualityConfig, q: float = HOLDOUT_Q) -> dict[str, float]:
+    """How far each FITTED threshold of `cfg` lies beyond the faithful edge of `rows`, outward (>= 0): the
+    margin the operating point was chosen with, which each fold keeps."""
+    out = {}
+    for name, (key, side) in FITTED.items():
+        edge, t = faithful_edge(rows, key, side, q), getattr(cfg, name)
+        out[name] = max(0.0, edge - t if side == "min" else t - edge) if np.isfinite(edge) else 0.0
+    return out
+
+
+def fitted_config(train: list[dict], cfg: QualityConfig, margins: dict[str, float], q: float = HOLDOUT_Q):
+    """`cfg` with each FITTED threshold chosen again from `train`: its faithful edge, pushed out by the margin."""
+    out = replace(cfg)
+    for name, (key, side) in FITTED.items():
+        edge = faithful_edge(train, key, side, q)
+        if np.isfinite(edge):
+            setattr(out, name, edge - margins[name] if side == "min" else edge + margins[name])
+    return out
+
+
+def holdout(rows: list[dict], cfg: QualityConfig | None = None, q: float = HOLDOUT_Q) -> tuple[str, dict]:
+    """Leave one rig out: for each rig, the FITTED thresholds are chosen again from the other rigs' faithful
+    copies by the rule of the operating point (their edge, pushed out by cfg's margin over it on every rig)
+    and judge the left-out rig's copies. Returns (table of the left-out copies' door pass and catch rates
+    against cfg's on the same copies, per-threshold range over the folds)."""
+    cfg = cfg or QualityConfig()
+    rows = [dict(r) for r in memory_rows(rows)]
+    rejudge(rows, cfg)
+    margins = shipped_margins(rows, cfg, q)
+    held, chosen = [], {name: [] for name in FITTED}
+    for rig in dict.fromkeys(r["asset"] for r in rows):
+        test = [dict(r) for r in rows if r["asset"] == rig]
+        fold = fitted_config([r for r in rows if r["asset"] != rig], cfg, margins, q)
+        rejudge(test, fold)
+        held += test
+        for name in FITTED:
+            chosen[name].append(getattr(fold, name))
+    by = {(r["case"], r["kind"]): r for r in held}
+    pairs = [(r, by[(r["case"], r["kind"])]) for r in rows]
+    lines = [
+        f"Leave one rig out over {len(chosen['max_sync_lead'])} rigs: each rig judged by thresholds chosen from "
+        f"the others ({q:.0%} edge of their faithful values, pushed out by today's margin).",
+        "",
+        "| copies | n | door today | door held out |",
+        "|---|---|---|---|",
+    ]
+    groups = [("faithful", lambda r: r["family"] == "faithful", False)]
+    groups += [(f"damaging {m}", _damaging(m), True) for m in dict.fromkeys(r["mode"] for r in rows)]
+    groups += [("damaging, all", _damaging(None), True)]
+    summary = {}
+    for name, keep, refused in groups:
+        sel = [(a, b) for a, b in pairs if keep(a)]
+        if sel:
+            summary[name] = (_rate([a for a, _ in sel], "door", refused), _rate([b for _, b in sel], "door", refused))
+            cells = [f"{x:.3f} ({round(x * len(sel))})" for x in summary[name]]
+            lines.append(f"| {name} ({'caught' if refused else 'passed'}) | {len(sel)} | " + " | ".join(cells) + " |")
+    rungs = dict.fromkeys(a["kind"] for a, _ in pairs if a["family"] == "faithful")
+    worst = min(rungs, key=lambda k: _rate([b for a, b in pairs if a["kind"] == k], "door", False), default=None)
+    if worst is not None:
+        sel = [(a, b) for a, b in pairs if a["kind"] == worst]
+        summary["worst rung"] = (_rate([a for a, _ in sel], "door", False), _rate([b for _, b in sel], "door", False))
+        lines.append(
+            f"| faithful, worst rung held out: {worst} | {len(sel)} | {summary['worst rung'][0]:.3f} | "
+            f"{summary['worst rung'][1]:.3f} |"
+        )
+    lines += ["", "| threshold | today | margin | held-out min | held-out max |", "|---|---|---|---|---|"]
+    for name, vals in chosen.items():
+        t = getattr(cfg, name)
+        lines.append(f"| {name} | {t:g} | {margins[name]:.3f} | {min(vals):.3f} | {max(vals):.3f} |")
+    return "\n".join(lines), summary
+
+
+def _damaging(mode: str | None):
+    def keep(r: dict) -> bool:
+        return r["family"] == "failure" and r["damage"] > DAMAGE_BAR and mode in (None, r["mode"])
+
+    return keep
