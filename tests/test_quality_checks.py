@@ -141,4 +141,10 @@ def test_persistent_ghost_disks_are_counted_a_joint_lost_behind_another_is_not()
     q = checks.assess(frames, meta_of(joints), Found(joints), tracks_of(joints, seen), positions=covered)
     assert q.values["lost_run"] == 0.0, q.values
     q = checks.assess(frames, meta_of(joints), Found(joints), tracks_of(joints, seen), positions=joints)
+    assert q.values["lost_run"] == 0.0 and q.passed["lost_joint"], q.values  # its disk is drawn: the tracker's loss
+    erased = frames.copy()
+    for t in range(10, 30):  # the disk erased: the mesh's grey texture where it was
+        x, y = joints[t, 3].round().astype(int)
+        erased[t, y - 5 : y + 6, x - 5 : x + 6] = frames[t, y - 12 : y - 1, x - 5 : x + 6].mean((0, 1))
+    q = checks.assess(erased, meta_of(joints), Found(joints), tracks_of(joints, seen), positions=joints)
     assert q.values["lost_run"] == 20 / T and not q.passed["lost_joint"], q.values

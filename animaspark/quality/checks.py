@@ -4,7 +4,8 @@ exports, filters curation's teacher clips and scores training's validation video
     frame0_found    joints blurred or vanishing: share of the joints conditioning.png shows found in frame 0 (or
                     tracked in frames 1-2: early_found)
     visible         joints blurred or vanishing: mean share of frames those joints are tracked (or covered)
-    lost_joint      joints blurred or vanishing: longest run of frames a frame-0 joint is lost, share of the clip
+    lost_joint      joints blurred or vanishing: longest run of frames a frame-0 joint is lost and no disk is drawn
+                    where it is solved (erased or smeared), share of the clip
     extra_disks     hallucinated joints: disks of joint colours matching no joint, beyond frame 0's
     in_silhouette   skeleton and mesh out of step: share of tracked joints with the mesh around them
     bone_stability  skeleton and mesh out of step: 1 - median relative spread of bone lengths in the image
@@ -89,7 +90,7 @@ def assess(
         if d.shown.any()
         else 0.0,
         "visible": _visible(~lost, d.shown),
-        "lost_run": _lost_run(lost, d.shown & detection.found),
+        "lost_run": _lost_run(_vanished(frames, lost, solved, d.radius), d.shown & detection.found),
         "bone_spread": _bone_spread(tracks, d.base, d.parents),
         "in_silhouette": _in_silhouette(frames, tracks, d),
         "extra_disks": _extra_disks(frames, tracks, solved, d, sample_frames),
@@ -121,6 +122,27 @@ def _lost(tracks, solved: np.ndarray, radius: float) -> np.ndarray:
     gap[:, np.arange(vis.shape[1]), np.arange(vis.shape[1])] = np.inf
     covered = (np.where(vis[:, None, :], gap, np.inf) < 2.0 * radius).any(-1)
     return ~vis & ~covered
+
+
+def _vanished(frames: np.ndarray, lost: np.ndarray, solved: np.ndarray, radius: float) -> np.ndarray:
+    """T J bool: the lost joints whose place shows no disk (mean max - min channel within 0.7 radius of the
+    solved position below MIN_DISK_CHROMA): the disk erased or smeared into the mesh. A lost joint whose disk
+    is still drawn there (blurred or faded past the tracker's colours) is the tracker's loss, not the video's."""
+    gone = lost.copy()
+    r = max(1, int(0.7 * radius))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    inner = yy**2 + xx**2 <= (0.7 * radius) ** 2
+    dy, dx = yy[inner], xx[inner]
+    H, W = frames.shape[1:3]
+    scale = 255.0 if frames.dtype == np.uint8 else 1.0
+    for t, j in zip(*np.nonzero(lost)):
+        x, y = solved[t, j]
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue  # nowhere to look: lost
+        cy, cx = int(round(float(y))), int(round(float(x)))
+        px = frames[t, np.clip(cy + dy, 0, H - 1), np.clip(cx + dx, 0, W - 1)].astype(np.float32)
+        gone[t, j] = (px.max(-1) - px.min(-1)).mean() / scale < MIN_DISK_CHROMA
+    return gone
 
 
 def _lost_run(lost: np.ndarray, joints: np.ndarray) -> float:
