@@ -37,6 +37,11 @@ FITTED = {
 HOLDOUT_Q = 0.01  # a fold's threshold starts at this quantile of its training faithful values (their edge)
 
 
+def damaging(r: dict) -> bool:
+    """A failure copy that costs more recovery than DAMAGE_BAR (one the door must refuse or flag)."""
+    return r["family"] == "failure" and r.get("damage", 0) > DAMAGE_BAR
+
+
 def add_damage(rows: list[dict]) -> None:
     """damage (in place) = the clip's 'none' recovery (memory route) minus the row's; NaN without either."""
     clean = {r["case"]: r["recovery"] for r in rows if r["kind"] == "none" and r.get("route", "memory") == "memory"}
@@ -121,7 +126,7 @@ def labelled(rows: list[dict]) -> tuple[list[dict], list[dict]]:
     """(faithful rows, damaging failure rows) of the memory route with a recovery."""
     rows = [r for r in memory_rows(rows) if r.get("status") == "ok"]
     faithful = [r for r in rows if r["family"] == "faithful"]
-    bad = [r for r in rows if r["family"] == "failure" and r["damage"] > DAMAGE_BAR]
+    bad = [r for r in rows if damaging(r)]
     return faithful, bad
 
 
@@ -277,17 +282,11 @@ def curation_table(rows: list[dict], failure_rate: float = 0.6, batch: int = 100
         ("every failure copy", [r for r in rows if r["family"] == "failure"]),
         (
             f"damaging (> {DAMAGE_BAR})",
-            [r for r in rows if r["family"] == "failure" and r.get("damage", 0) > DAMAGE_BAR],
+            [r for r in rows if damaging(r)],
         ),
         (
             "damaging, other clips of the rig left out",
-            [
-                r
-                for r in rows
-                if r["family"] == "failure"
-                and r.get("damage", 0) > DAMAGE_BAR
-                and not r["kind"].startswith("other_clip")
-            ],
+            [r for r in rows if damaging(r) and not r["kind"].startswith("other_clip")],
         ),
     ]:
         if not good or not bad:
@@ -308,7 +307,7 @@ def worst(rows: list[dict], n: int = 15) -> tuple[list[dict], list[dict]]:
     """(misses: damaging failures the door let through, most damage first; false refusals: faithful copies
     the door refused, best recovery first)."""
     rows = memory_rows(rows)
-    misses = [r for r in rows if r["family"] == "failure" and r["damage"] > DAMAGE_BAR and r.get("passed")]
+    misses = [r for r in rows if damaging(r) and r.get("passed")]
     refusals = [r for r in rows if r["family"] == "faithful" and not r.get("passed")]
     misses.sort(key=lambda r: -r["damage"])
     refusals.sort(key=lambda r: -np.nan_to_num(r["recovery"], nan=-9.0))
@@ -438,6 +437,6 @@ def holdout(rows: list[dict], cfg: QualityConfig | None = None, q: float = HOLDO
 
 def _damaging(mode: str | None):
     def keep(r: dict) -> bool:
-        return r["family"] == "failure" and r["damage"] > DAMAGE_BAR and mode in (None, r["mode"])
+        return damaging(r) and mode in (None, r["mode"])
 
     return keep

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..motion.detect import calibrate_colors, color_tolerance, hough_circles
 from ..video.backends import psnr
-from .sync import skeleton_mask, skeleton_mesh_sync
+from .sync import ring_mask, skeleton_mask, skeleton_mesh_sync
 from .verdict import QualityConfig, QualityReport, judge_values
 
 MIN_DISK_CHROMA = 90 / 255  # a joint disk's colour is saturated (max - min channel), the mesh's is not
@@ -130,9 +130,8 @@ def _vanished(frames: np.ndarray, lost: np.ndarray, solved: np.ndarray, radius: 
     is still drawn there (blurred or faded past the tracker's colours) is the tracker's loss, not the video's."""
     gone = lost.copy()
     r = max(1, int(0.7 * radius))
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    inner = yy**2 + xx**2 <= (0.7 * radius) ** 2
-    dy, dx = yy[inner], xx[inner]
+    dy, dx = np.nonzero(ring_mask(r, 0.0, 0.7 * radius))
+    dy, dx = dy - r, dx - r
     H, W = frames.shape[1:3]
     scale = 255.0 if frames.dtype == np.uint8 else 1.0
     for t, j in zip(*np.nonzero(lost)):
@@ -179,9 +178,7 @@ def _mesh_around(frame: np.ndarray, pts: np.ndarray, parents: np.ndarray, radius
     skeleton = skeleton_mask((H, W), pts, parents, radius) > 0
     mesh = np.linalg.norm(frame.astype(np.float64) / 255.0 - background, axis=-1) >= 0.08
     R = int(np.ceil(MESH_RING[1] * radius))
-    yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
-    dist = np.hypot(xx, yy)
-    ring = (dist >= MESH_RING[0] * radius) & (dist <= MESH_RING[1] * radius)
+    ring = ring_mask(R, MESH_RING[0] * radius, MESH_RING[1] * radius)
     out = np.full(len(pts), np.nan)
     for j, (x, y) in enumerate(pts):
         if not np.isfinite(x) or not np.isfinite(y):

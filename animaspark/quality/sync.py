@@ -91,6 +91,13 @@ def without_skeleton(gray: np.ndarray, mask: np.ndarray, radius: float) -> np.nd
     return np.where(mask > 0, fill, gray).round().clip(0, 255).astype(np.uint8)
 
 
+def ring_mask(half: int, inner: float, outer: float) -> np.ndarray:
+    """(2 half + 1, 2 half + 1) bool: the offsets from a centre pixel whose distance lies in [inner, outer]."""
+    yy, xx = np.mgrid[-half : half + 1, -half : half + 1]
+    dist = np.hypot(xx, yy)
+    return (dist >= inner) & (dist <= outer)
+
+
 def ring_flow(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, radius: float) -> np.ndarray:
     """flow T-1 J 2 (NaN where a ring has too few unmasked pixels), at SCALE, in full-resolution pixels."""
     pos, r = positions * SCALE, radius * SCALE
@@ -102,9 +109,7 @@ def ring_flow(frames: np.ndarray, positions: np.ndarray, parents: np.ndarray, ra
     masks = [skeleton_mask((H, W), p, parents, r) for p in pos]
     small = [without_skeleton(g, m, r) for g, m in zip(small, masks, strict=True)]
     R = max(2, int(RING[1] * r))
-    yy, xx = np.mgrid[-R : R + 1, -R : R + 1]
-    dist = np.hypot(xx, yy)
-    ring = (dist >= RING[0] * r) & (dist <= RING[1] * r)
+    ring = ring_mask(R, RING[0] * r, RING[1] * r)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
     out = np.full((len(frames) - 1, len(parents), 2), np.nan)
     for t in range(len(frames) - 1):
